@@ -35,6 +35,7 @@ import shlex
 import sys
 import time
 
+from rlpack.atomic import write_text
 from rlpack.evaluation import evaluate, load_dataset, set_threads, versions, write_json
 from rlpack.policies import HEURISTICS
 
@@ -74,6 +75,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--description", default=HEURISTICS_NOTE, help="rows file description")
     p.add_argument("--markdown", default="docs/results.md", help="output (default: %(default)s)")
     p.add_argument("--render-only", action="store_true", help="only regenerate the markdown")
+    p.add_argument("--merge", action="store_true",
+                   help="add the measured cells to an existing row of the same method, k, b and "
+                        "rules instead of replacing it (e.g. one checkpoint per data set)")
     p.add_argument("--threads", type=int, default=1, help="torch and numba threads (default: 1)")
     return p.parse_args(argv)
 
@@ -92,7 +96,8 @@ def measure(policy: str, k: int, b: int, args: argparse.Namespace) -> dict:
                        "utilization": s["mean"]["utilization"],
                        "stderr_utilization": s["stderr"]["utilization"],
                        "episodes": s["episodes"], "wall_time_s": result.wall_time,
-                       "cpu_time_s": cpu}
+                       "cpu_time_s": cpu, "policy_kwargs": args.policy_kwargs,
+                       "command": "python recipes/results_table.py " + shlex.join(sys.argv[1:])}
         print(f"  {policy:14s} k={k} b={b} {DATASETS[name]:6s} "
               f"{s['mean']['packed_items']:5.2f} / {100 * s['mean']['utilization']:5.1f}%  "
               f"({result.wall_time:.1f} s wall, {cpu:.1f} s cpu)", flush=True)
@@ -103,13 +108,20 @@ def measure(policy: str, k: int, b: int, args: argparse.Namespace) -> dict:
             "command": "python recipes/results_table.py " + shlex.join(sys.argv[1:])}
 
 
-def update_rows(path: pathlib.Path, rows: list[dict], title: str, description: str = "") -> None:
-    """Merge ``rows`` into the rows file (same method, k, b, rules: replaced), atomically."""
+def update_rows(path: pathlib.Path, rows: list[dict], title: str, description: str = "",
+                merge: bool = False) -> None:
+    """Put ``rows`` into the rows file, atomically: a row of the same method, k, b and rules
+    is replaced, or with ``merge`` keeps its other cells and takes the new ones (each cell
+    records its own ``policy_kwargs``, so per-data-set checkpoints stay traceable)."""
     doc = {"rows": []}
     if path.exists():
         doc = json.loads(path.read_text(encoding="utf-8"))
     doc["title"], doc["description"] = title, description or doc.get("description", "")
     key = lambda r: (r["method"], r["rotations"], r["buffer_size"], r["rules"])  # noqa: E731
+    if merge:
+        old = {key(r): r for r in doc.get("rows", [])}
+        rows = [{**r, **old[key(r)], "cells": {**old[key(r)]["cells"], **r["cells"]}}
+                if key(r) in old else r for r in rows]
     new = {key(r) for r in rows}
     doc["rows"] = [r for r in doc.get("rows", []) if key(r) not in new] + rows
     doc["versions"] = versions()
@@ -216,13 +228,10 @@ def main(argv: list[str] | None = None) -> None:
             k, b = (int(v) for v in setting.split(","))
             for policy in args.policies:
                 rows.append(measure(policy, k, b, args))
-        update_rows(pathlib.Path(args.rows), rows, args.title, args.description)
-    text = render_markdown(pathlib.Path(args.rows).parent)
+        update_rows(pathlib.Path(args.rows), rows, args.title, args.description, args.merge)
     out = pathlib.Path(args.markdown)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".md.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(out)
+    write_text(out, render_markdown(pathlib.Path(args.rows).parent))
     print(f"wrote {out}")
 
 

@@ -211,3 +211,61 @@ def test_augmentation_figure(tmp_path):
         runs.append(cfg.run_dir)
     out = plot.plot_augmentation({"cut1": tuple(runs)}, tmp_path / "fig" / "augmentation.png")
     assert out.stat().st_size > 1000
+
+
+# ------------------------------------------------------------------ supervised warm start
+def _agreement(net, data) -> float:
+    from rlpack.models import masked_logits
+    logits = masked_logits(net.policy_logits(data["height_map"], data["buffer"]), data["action_mask"])
+    return float((logits.argmax(-1) == data["action"].reshape(-1)).float().mean())
+
+
+def test_fit_policy_learns_the_teachers_moves():
+    from rlpack.algorithms.imitation import fit_policy, teacher_steps
+    from rlpack.envs import PackingEnv
+    from rlpack.models import from_env
+    from rlpack.policies import make_policy
+    torch.manual_seed(0)
+    env = PackingEnv(batch_size=8, bin_size=(4, 4, 4), size_range=(1, 2), generator="cut1", seed=3)
+    data = teacher_steps(env, make_policy("first-fit", env), episodes=64, keys=["height_map", "buffer"])
+    assert data.shape[0] >= 64 and data["action_mask"].gather(-1, data["action"].reshape(-1, 1)).all()
+    net = from_env(env, "tiny")
+    before = _agreement(net, data)
+    metrics = fit_policy(net, data, epochs=20, batch_size=64, lr=3e-3,
+                         generator=torch.Generator().manual_seed(0))
+    after = _agreement(net, data)
+    assert after > before + 0.3 and after > 0.7, (before, after)
+    assert metrics["pretrain/samples"] == data.shape[0] and metrics["pretrain/accuracy"] > 0.5
+
+
+def test_pretrain_runs_once_and_survives_a_checkpoint():
+    cfg = tiny(pretrain_teacher="first-fit", pretrain_episodes=16, pretrain_epochs=1,
+               updates_per_iteration=0)
+    algo = AlphaBPP(cfg)
+    first = algo.iteration(0)
+    assert first["pretrain/samples"] > 0 and "pretrain/loss" not in algo.iteration(1)
+    state = algo.state_dict()
+    assert state["pretrained"] is True
+    again = AlphaBPP(cfg)
+    again.load_state_dict(state)
+    assert "pretrain/loss" not in again.iteration(2)
+    for a in (algo, again):
+        a.close()
+
+
+def test_pretrain_teacher_must_be_a_heuristic():
+    with pytest.raises(ValueError, match="pretrain_teacher"):
+        tiny(pretrain_teacher="network")
+
+
+def test_train_keeps_the_best_evaluated_network(tmp_path):
+    cfg = tiny(run_dir=str(tmp_path / "run"), iterations=4, eval_every=1, checkpoint_every=2)
+    algo = AlphaBPP(cfg)
+    try:
+        train(algo, cfg)
+    finally:
+        algo.close()
+    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert (tmp_path / "run" / "network_best.pt").is_file()
+    assert 0 < state["best_eval"] <= 1
+    assert load_network(tmp_path / "run" / "network_best.pt").config == algo.net.config

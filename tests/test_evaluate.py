@@ -153,6 +153,13 @@ def test_results_table_rows_and_markdown(tmp_path):
     assert [r["source"] for r in doc["rows"]] == ["again"]  # same method and setting: replaced
     text = ns["render_markdown"](rows_dir)
     assert "## k=0, b=1" in text and "| demo | 14.0 / 50.0% ±1.0 | – | – | again |" in text
+    # --merge: one checkpoint per data set fills one row, each cell keeping its own origin
+    rs = {"rs": {**row["cells"]["cut1"], "utilization": 0.4, "policy_kwargs": {"checkpoint": "b"}}}
+    ns["update_rows"](rows_dir / "demo.json", [{**row, "source": "merged", "cells": rs}],
+                      "Demo rows", merge=True)
+    (merged,) = json.loads((rows_dir / "demo.json").read_text())["rows"]
+    assert sorted(merged["cells"]) == ["cut1", "rs"] and merged["source"] == "again"
+    assert merged["cells"]["rs"]["policy_kwargs"] == {"checkpoint": "b"}
 
 
 def test_committed_results_cover_the_nine_cells():

@@ -74,11 +74,13 @@ from rlpack.envs import PackingEnv
 from rlpack.models import EnvShape, NetConfig, PackingNet, observation_keys
 from rlpack.objectives import AlphaBPPLoss
 from rlpack.planners import MCTS
+from rlpack.policies import HEURISTICS, make_policy
 from rlpack.planners.rollout import rollout
 from rlpack.training import CommonConfig
 from rlpack.transforms import SymmetryExpand
 
 from .common import make_env, make_eval_set
+from .imitation import fit_policy, teacher_steps
 
 __all__ = ["AlphaBPP", "AlphaBPPConfig", "EpisodeAssembler", "NetworkModule", "SearchPolicy"]
 
@@ -126,6 +128,11 @@ class AlphaBPPConfig(CommonConfig):
     lr_step: int = 1000  # optimizer updates between learning-rate decreases
     lr_gamma: float = 0.5  # factor of each decrease
     max_grad_norm: float = 0.0  # gradient-norm clip; 0 = none
+    # supervised warm start (AlphaGo's SL stage; not in the seed paper): "" = off, else a
+    # heuristic's name (e.g. "best") whose moves the policy net fits before the first iteration
+    pretrain_teacher: str = ""
+    pretrain_episodes: int = 16000  # teacher episodes on training sequences (own seed)
+    pretrain_epochs: int = 3
 
     def __post_init__(self) -> None:
         checks = [  # (field, requirement, ok)
@@ -151,8 +158,13 @@ class AlphaBPPConfig(CommonConfig):
             ("max_grad_norm", ">= 0", self.max_grad_norm >= 0),
             ("threads", ">= 0", self.threads >= 0),
             ("eval_num", ">= 1", self.eval_num >= 1),
+            ("pretrain_episodes", ">= 1", self.pretrain_episodes >= 1),
+            ("pretrain_epochs", ">= 1", self.pretrain_epochs >= 1),
         ]
         bad = [f"{name} {need} (got {getattr(self, name)!r})" for name, need, ok in checks if not ok]
+        if self.pretrain_teacher and self.pretrain_teacher not in HEURISTICS:
+            bad.append(f"pretrain_teacher a heuristic {sorted(HEURISTICS)} or '' "
+                       f"(got {self.pretrain_teacher!r})")
         if self.workers > 1 and self.num_envs % self.workers:
             bad.append(f"num_envs divisible by workers (got {self.num_envs} and {self.workers})")
         if bad:
@@ -461,6 +473,7 @@ class AlphaBPP(NetworkAlgorithm):
         self.frames_done = 0
         self.updates = 0
         self.samples_written = 0
+        self.pretrained = not cfg.pretrain_teacher
 
     # ------------------------------------------------------------------ building
     def _make_replay(self) -> TensorDictPrioritizedReplayBuffer:
@@ -522,8 +535,28 @@ class AlphaBPP(NetworkAlgorithm):
         out["loss"] = float(total.detach())
         return out
 
+    def pretrain(self) -> dict[str, float]:
+        """The supervised warm start (``pretrain_teacher``), once per run (see :mod:`.imitation`).
+
+        The teacher plays ``pretrain_episodes`` training episodes on its own generator
+        stream (seed ``cfg.seed + 104729``: neither the search's nor the held-out set's).
+        """
+        cfg = self.cfg
+        env = make_env(cfg, num_envs=256, seed=cfg.seed + 104729)
+        data = teacher_steps(env, make_policy(cfg.pretrain_teacher, env), cfg.pretrain_episodes,
+                             self.obs_keys)
+        data.set("height_map", data.get("height_map").to(torch.int16))
+        metrics = fit_policy(self.net, data, cfg.pretrain_epochs, cfg.batch_size, cfg.lr,
+                             generator=torch.Generator().manual_seed(cfg.seed))
+        if cfg.workers > 1:
+            self.collector.update_policy_weights_()
+        self.pretrained = True
+        return metrics
+
     def iteration(self, index: int) -> dict[str, float]:
-        """Collect ``num_envs * steps_per_iteration`` searched steps, store, update."""
+        """Collect ``num_envs * steps_per_iteration`` searched steps, store, update
+        (the first call runs :meth:`pretrain` first, when configured)."""
+        warm_start = {} if self.pretrained else self.pretrain()
         t0 = time.perf_counter()
         batch = next(self._batches)
         collect_s = time.perf_counter() - t0
@@ -546,6 +579,7 @@ class AlphaBPP(NetworkAlgorithm):
             "time/collect_s": collect_s,
             "time/update_s": time.perf_counter() - t1,
         })
+        metrics.update(warm_start)
         return metrics
 
     # ------------------------------------------------------------------ Algorithm API
@@ -561,6 +595,7 @@ class AlphaBPP(NetworkAlgorithm):
             "search_rng": self.policy.mcts.generator.get_state(),
             "counters": {"frames": self.frames_done, "updates": self.updates,
                          "samples_written": self.samples_written},
+            "pretrained": self.pretrained,
             "workers": self.cfg.workers,
         }
         if self.cfg.workers == 1:
@@ -581,6 +616,7 @@ class AlphaBPP(NetworkAlgorithm):
         counters = state["counters"]
         self.frames_done, self.updates = int(counters["frames"]), int(counters["updates"])
         self.samples_written = int(counters["samples_written"])
+        self.pretrained = bool(state.get("pretrained", True))
         if self.cfg.workers == 1 and state.get("workers", 1) == 1:
             self.assembler.load_state_dict(state["assembler"])
             self.env.source.position = int(state["env"]["source_position"])

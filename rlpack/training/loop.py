@@ -11,7 +11,10 @@ An :class:`Algorithm` owns its env, networks, optimiser and replay; one call of
 * ``<run_dir>/network.pt``: the policy network alone (``export_network(path)``),
   which ``recipes/evaluate.py --policy network --checkpoint PATH`` evaluates;
 * logs (CSV always, wandb offline by default) and a held-out evaluation of the
-  policy alone every ``eval_every`` iterations.
+  policy alone every ``eval_every`` iterations;
+* ``<run_dir>/network_best.pt``: the network at its best held-out evaluation so far
+  (model selection on the run's own held-out sequences, never on a test set); its
+  score is kept in the checkpoint, so a resumed run only replaces it when beaten.
 
 Examples:
     >>> # an Algorithm subclass implements iteration / state_dict / load_state_dict /
@@ -78,7 +81,7 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
     run_dir = pathlib.Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt = run_dir / "checkpoint.pt"
-    start = 0
+    start, best = 0, float("-inf")
     if ckpt.exists():
         if not cfg.resume:
             raise FileExistsError(f"{ckpt} exists: pass --resume to continue that run, "
@@ -87,12 +90,13 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
         algo.load_state_dict(state["algo"])
         set_rng_state(state["rng"])
         start = int(state["iteration"])
+        best = float(state.get("best_eval", best))
     (run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
     logger = RunLogger(run_dir, algo.name, cfg.wandb, to_dict(cfg))
 
     def checkpoint(done: int) -> None:
         save_checkpoint(ckpt, {"algo": algo.state_dict(), "rng": rng_state(), "iteration": done,
-                               "config": to_dict(cfg), "algorithm": algo.name})
+                               "config": to_dict(cfg), "algorithm": algo.name, "best_eval": best})
         algo.export_network(run_dir / "network.pt")
 
     metrics: dict[str, Any] = {}
@@ -105,6 +109,9 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
         done = index + 1
         if cfg.eval_every and done % cfg.eval_every == 0:
             metrics.update({f"eval/{k}": v for k, v in algo.evaluate().items()})
+            if metrics.get("eval/utilization", best) > best:
+                best = metrics["eval/utilization"]
+                algo.export_network(run_dir / "network_best.pt")
         logger.log(metrics, step=algo.frames)
         bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items() if k.startswith(("eval/", "loss"))})
         if done % max(cfg.checkpoint_every, 1) == 0 or done == cfg.iterations:

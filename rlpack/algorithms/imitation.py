@@ -1,0 +1,116 @@
+"""Supervised warm start: fit the policy network to a teacher's moves (AlphaGo's SL stage).
+
+Silver et al. 2016 trained AlphaGo's policy network on expert moves before any
+self-play; here the "expert" is any policy of :func:`rlpack.policies.make_policy`
+(a heuristic, reading only what the robot sees). :func:`teacher_steps` plays it on
+an env through a TorchRL ``Collector`` and keeps ``(observation, action_mask,
+action)`` per decision; :func:`fit_policy` minimises the masked cross-entropy of the
+network's policy head to those actions (Adam, shuffled minibatches). The value head
+is left to the search phase (with rollout leaves it is not read by the search).
+
+:class:`~rlpack.algorithms.AlphaBPP` runs both once, before its first iteration,
+when ``pretrain_teacher`` names a policy (the seed paper has no such stage: its
+default is off).
+
+Examples:
+    >>> from rlpack.envs import PackingEnv
+    >>> from rlpack.models import from_env
+    >>> from rlpack.policies import make_policy
+    >>> env = PackingEnv(batch_size=4, bin_size=(4, 4, 4), size_range=(1, 2), generator="cut1")
+    >>> net = from_env(env, "tiny")
+    >>> data = teacher_steps(env, make_policy("first-fit", env), episodes=8, keys=["height_map", "buffer"])
+    >>> sorted(data.keys())
+    ['action', 'action_mask', 'buffer', 'height_map']
+    >>> fit_policy(net, data, epochs=1, batch_size=16)["pretrain/samples"] == data.shape[0]
+    True
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+
+from rlpack.envs import PackingEnv
+from rlpack.models import PackingNet, masked_logits
+
+__all__ = ["fit_policy", "teacher_steps"]
+
+
+def teacher_steps(env: PackingEnv, teacher: TensorDictModuleBase, episodes: int,
+                  keys: list[str], steps_per_batch: int = 8) -> TensorDictBase:
+    """Play ``teacher`` on ``env`` until ``episodes`` episodes have ended; return its decisions.
+
+    Args:
+        env: the env (any batch size; its rows reset as their episodes end).
+        teacher: a policy module writing ``action``.
+        episodes: finished episodes to collect (the last batch's extra steps are kept too).
+        keys: observation keys to keep (e.g. :func:`rlpack.models.observation_keys`).
+        steps_per_batch: env steps per row per collector batch.
+
+    Returns:
+        A flat TensorDict ``[T]`` of ``keys``, ``action_mask`` and ``action``.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    frames = env.batch_size.numel() * steps_per_batch
+    collector = Collector(env, teacher, frames_per_batch=frames, total_frames=-1,
+                          auto_register_policy_transforms=False)
+    parts, finished = [], 0
+    try:
+        for batch in collector:
+            flat = batch.reshape(-1)
+            parts.append(flat.select(*keys, "action_mask", "action").clone())
+            finished += int(flat.get(("next", "done")).sum())
+            if finished >= episodes:
+                break
+    finally:
+        collector.shutdown()
+    return torch.cat(parts)
+
+
+def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: int = 256,
+               lr: float = 1e-3, generator: torch.Generator | None = None) -> dict[str, float]:
+    """Minimise the masked cross-entropy of ``net``'s policy to ``data["action"]``.
+
+    Args:
+        net: the network (its policy trunk and head are trained in place).
+        data: :func:`teacher_steps` output.
+        epochs: passes over ``data``.
+        batch_size: minibatch size.
+        lr: Adam's learning rate (a fresh optimiser: the caller's schedule is untouched).
+        generator: shuffling RNG (default: torch's global one).
+
+    Returns:
+        ``pretrain/loss`` and ``pretrain/accuracy`` (agreement with the teacher) of the
+        last epoch, ``pretrain/samples``, ``pretrain/updates`` and ``pretrain/time_s``.
+    """
+    if epochs < 1 or batch_size < 1:
+        raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
+    keys = ["height_map", "buffer"] + (["lookahead"] if net.shape.lookahead else [])
+    device = net.policy_head.weight.device
+    data = data.to(device)
+    optimizer = torch.optim.Adam(net.policy_parameters(), lr=lr)
+    t0, n, updates = time.perf_counter(), data.shape[0], 0
+    loss_sum = hits = torch.zeros((), device=device)
+    for _ in range(epochs):
+        order = torch.randperm(n, generator=generator).to(device)
+        loss_sum = hits = torch.zeros((), device=device)
+        for start in range(0, n, batch_size):
+            batch = data[order[start:start + batch_size]]
+            logits = masked_logits(net.policy_logits(*(batch.get(k) for k in keys)),
+                                   batch.get("action_mask"))
+            target = batch.get("action").reshape(-1).long()
+            loss = torch.nn.functional.cross_entropy(logits, target)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            updates += 1
+            loss_sum = loss_sum + loss.detach() * len(target)
+            hits = hits + (logits.detach().argmax(-1) == target).sum()
+    return {"pretrain/loss": float(loss_sum) / n, "pretrain/accuracy": float(hits) / n,
+            "pretrain/samples": float(n), "pretrain/updates": float(updates),
+            "pretrain/time_s": time.perf_counter() - t0}
