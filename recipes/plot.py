@@ -23,51 +23,14 @@ one panel per data set) from pairs of AlphaBPP runs (``--augment`` / ``--no-augm
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import pathlib
 import sys
 
 from rlpack.atomic import atomic_open
+from rlpack.training.logging import metric_files, read_metric  # noqa: F401 (re-exported)
 
 DEFAULT_METRICS = ("train/utilization", "eval/utilization")
-
-
-def metric_files(run_dir: str | os.PathLike, metric: str) -> list[pathlib.Path]:
-    """The CSV files of ``metric`` in a run (one per algorithm folder; usually one).
-
-    Examples:
-        >>> metric_files("/nonexistent", "loss")
-        []
-    """
-    return sorted(pathlib.Path(run_dir).glob(f"csv/*/scalars/{metric}.csv"))
-
-
-def read_metric(run_dir: str | os.PathLike, metric: str) -> tuple[list[int], list[float]]:
-    """``(steps, values)`` of one metric of a run, sorted by step, the last value per step.
-
-    Raises:
-        FileNotFoundError: the run has no CSV log of ``metric`` (the message lists the
-            metrics it has).
-        ValueError: a row is not ``step,value`` (names the file and line).
-    """
-    files = metric_files(run_dir, metric)
-    if not files:
-        have = sorted(p.as_posix().split("/scalars/", 1)[1][:-len(".csv")]
-                      for p in pathlib.Path(run_dir).glob("csv/*/scalars/**/*.csv"))
-        raise FileNotFoundError(f"{run_dir}: no CSV log of {metric!r} (logged metrics: {have})")
-    points: dict[int, float] = {}
-    for path in files:
-        with open(path, newline="", encoding="utf-8") as f:
-            for n, row in enumerate(csv.reader(f), 1):
-                if not row:
-                    continue
-                try:
-                    points[int(float(row[0]))] = float(row[1])
-                except (IndexError, ValueError):
-                    raise ValueError(f"{path}:{n}: expected 'step,value', got {row!r}") from None
-    steps = sorted(points)
-    return steps, [points[s] for s in steps]
 
 
 def smooth(values: list[float], window: int) -> list[float]:

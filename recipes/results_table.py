@@ -38,6 +38,7 @@ import time
 from rlpack.atomic import write_text
 from rlpack.evaluation import evaluate, load_dataset, set_threads, versions, write_json
 from rlpack.policies import HEURISTICS
+from rlpack.training import read_metric
 
 DATASETS = {"cut1": "CUT-1", "cut2": "CUT-2", "rs": "RS"}
 SETTINGS = ((0, 1), (1, 1), (0, 3))  # (k, b) of the seed paper's tables
@@ -75,6 +76,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--description", default=HEURISTICS_NOTE, help="rows file description")
     p.add_argument("--markdown", default="docs/results.md", help="output (default: %(default)s)")
     p.add_argument("--render-only", action="store_true", help="only regenerate the markdown")
+    p.add_argument("--run-dir", default=None,
+                   help="training run the measured policy comes from: its config, frames, "
+                        "training time and held-out curve are attached to each measured cell "
+                        "as 'training'")
     p.add_argument("--merge", action="store_true",
                    help="add the measured cells to an existing row of the same method, k, b and "
                         "rules instead of replacing it (e.g. one checkpoint per data set)")
@@ -106,6 +111,27 @@ def measure(policy: str, k: int, b: int, args: argparse.Namespace) -> dict:
             "policy": policy, "policy_kwargs": args.policy_kwargs,
             "protocol": f"Zhao test files, sequences {args.first}..{args.first + args.num - 1}",
             "command": "python recipes/results_table.py " + shlex.join(sys.argv[1:])}
+
+
+def training_summary(run_dir: str | pathlib.Path) -> dict:
+    """What a training run's folder says about it (``config.json`` and the CSV logs).
+
+    ``wall_time_s`` sums the logged iteration times (held-out evaluations and checkpoint
+    writes excluded); ``held_out_eval`` is the ``(frames, utilisation)`` curve.
+    """
+    run = pathlib.Path(run_dir)
+    if not (run / "config.json").is_file():
+        raise FileNotFoundError(f"--run-dir {run}: no config.json (not a recipes/train.py run)")
+    steps, seconds = read_metric(run, "time/iteration_s")
+    summary = {"run_dir": run.as_posix(), "frames": steps[-1], "iterations": len(steps),
+               "wall_time_s": round(sum(seconds), 1),
+               "config": json.loads((run / "config.json").read_text(encoding="utf-8"))}
+    try:
+        frames, util = read_metric(run, "eval/utilization")
+        summary["held_out_eval"] = [[f, round(u, 4)] for f, u in zip(frames, util)]
+    except FileNotFoundError:
+        pass
+    return summary
 
 
 def update_rows(path: pathlib.Path, rows: list[dict], title: str, description: str = "",
@@ -228,6 +254,10 @@ def main(argv: list[str] | None = None) -> None:
             k, b = (int(v) for v in setting.split(","))
             for policy in args.policies:
                 rows.append(measure(policy, k, b, args))
+                if args.run_dir:  # per cell: with --merge a row's cells may come from several runs
+                    summary = training_summary(args.run_dir)
+                    for cell in rows[-1]["cells"].values():
+                        cell["training"] = summary
         update_rows(pathlib.Path(args.rows), rows, args.title, args.description, args.merge)
     out = pathlib.Path(args.markdown)
     out.parent.mkdir(parents=True, exist_ok=True)

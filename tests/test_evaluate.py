@@ -171,3 +171,18 @@ def test_committed_results_cover_the_nine_cells():
     for k, b in ((0, 1), (1, 1), (0, 3)):
         for d in ("cut1", "cut2", "rs"):
             assert ("best", k, b, d) in cells
+
+
+def test_results_table_training_summary(tmp_path):
+    from rlpack.training import RunLogger
+    ns = recipe("results_table.py")
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        ns["training_summary"](tmp_path)
+    (tmp_path / "config.json").write_text(json.dumps({"data": "cut1"}))
+    log = RunLogger(tmp_path, "demo", wandb_mode="disabled")
+    for frames in (10, 20, 30):
+        log.log({"time/iteration_s": 1.5}, step=frames)
+    log.log({"eval/utilization": 0.61234}, step=30)
+    summary = ns["training_summary"](tmp_path)
+    assert (summary["frames"], summary["iterations"], summary["wall_time_s"]) == (30, 3, 4.5)
+    assert summary["config"] == {"data": "cut1"} and summary["held_out_eval"] == [[30, 0.6123]]

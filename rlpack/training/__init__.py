@@ -8,7 +8,7 @@ the same behaviour and checkpoint format.
 
 from .checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from .config import CommonConfig, config_from_args, parse_config
-from .logging import RunLogger
+from .logging import RunLogger, read_metric
 from .loop import Algorithm, train
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "config_from_args",
     "load_checkpoint",
     "parse_config",
+    "read_metric",
     "rng_state",
     "save_checkpoint",
     "set_rng_state",
