@@ -269,3 +269,27 @@ def test_train_keeps_the_best_evaluated_network(tmp_path):
     assert (tmp_path / "run" / "network_best.pt").is_file()
     assert 0 < state["best_eval"] <= 1
     assert load_network(tmp_path / "run" / "network_best.pt").config == algo.net.config
+
+
+# ------------------------------------------------------------------ search options
+def test_rollout_temperature_zero_is_greedy_and_item_model_training():
+    algo = AlphaBPP(tiny(rollout_temperature=0.0, oracle=False, item_model="training"))
+    mcts = algo.policy.mcts
+    assert mcts.rollout_policy.sample is False and mcts.item_model.name.startswith("empirical")
+    algo.close()
+    with pytest.raises(ValueError, match="rollout_temperature"):
+        tiny(rollout_temperature=-1.0)
+    with pytest.raises(ValueError, match="item_model"):
+        tiny(item_model="zipf")
+
+
+def test_init_network_starts_from_a_saved_network(tmp_path):
+    first = AlphaBPP(tiny(seed=1))
+    first.export_network(tmp_path / "net.pt")
+    second = AlphaBPP(tiny(seed=2, init_network=str(tmp_path / "net.pt")))
+    for a, b in zip(first.net.state_dict().values(), second.net.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="init_network"):
+        AlphaBPP(tiny(net_width=16, init_network=str(tmp_path / "net.pt")))
+    for a in (first, second):
+        a.close()

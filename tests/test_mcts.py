@@ -387,3 +387,21 @@ def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="action_mask has"):
         planner(env.reset())
     assert MCTS(env, rollout_policy="dube2006").backend == "torch"
+
+
+def test_logits_policy_temperature():
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from rlpack.planners.rollout import LogitsPolicy
+    logits = torch.tensor([[0.0, 1.0, 0.5, 3.0], [2.0, 0.0, 0.0, 1.9]])
+    mask = torch.tensor([[True, True, True, False], [True, True, True, True]])
+    net = TensorDictModule(lambda m: logits, in_keys=["action_mask"], out_keys=["logits"])
+    td = TensorDict({"action_mask": mask}, batch_size=[2])
+    greedy = LogitsPolicy(net, temperature=0.0, generator=torch.Generator().manual_seed(0))
+    assert greedy(td.clone())["action"].tolist() == [1, 0]  # masked argmax
+    sharp = LogitsPolicy(net, temperature=0.05, generator=torch.Generator().manual_seed(0))
+    draws = torch.stack([sharp(td.clone())["action"] for _ in range(50)])
+    assert (draws[:, 0] == 1).all() and set(draws[:, 1].tolist()) <= {0, 3}
+    with pytest.raises(ValueError, match="temperature"):
+        LogitsPolicy(net, temperature=-0.5)

@@ -1,11 +1,20 @@
 # AlphaBPP with AlphaGo's supervised stage, for the issue's <= 2 hour CPU run on a shared
 # 2-core machine (CUT-1, k=0, b=1, 10x10x10, rules "paper"). Same search, replay and loss as
-# alphabpp_cpu.yaml; added: before the first iteration the policy net fits the moves of the
-# `best` heuristic on 16,000 training episodes (3 epochs, ~4 minutes here), so the search
-# starts from a ~66% prior instead of a random one (alphabpp_cpu.yaml's cold start
-# plateaued at ~59% for the network alone). Also: a lower learning rate for the
-# fine-tuning, 100 held-out sequences per evaluation (network_best.pt is chosen on them).
-#   nohup timeout 110m .venv/bin/python recipes/train.py --algo alphabpp \
+# alphabpp_cpu.yaml, except:
+# - before the first iteration the policy net fits the moves of the `best` heuristic on
+#   16,000 training episodes (3 epochs, ~4.5 minutes here: 291k decisions, 72.5% agreement),
+#   so the search starts from a ~67% prior instead of a random one (alphabpp_cpu.yaml's
+#   cold start plateaued at ~59% for the network alone);
+# - greedy rollouts (rollout_temperature 0) in the oracle search: with the warm prior,
+#   24 simulations reach 92.9% on held-out CUT-1 sequences against 75.4% with rollouts
+#   sampled at temperature 1 (the greedy network alone: 68.7%);
+# - a lower learning rate for the fine-tuning; 200 held-out sequences per evaluation
+#   (network_best.pt is chosen on them, never on the test set).
+# The non-oracle search is not an option on CUT-1 here: with i.i.d. draws for the unseen
+# items (uniform or the training frequencies) 24 simulations score 58-61%, below the greedy
+# network (68.7%): CUT futures are the pieces that fill the bin's gaps, and a search
+# that plans for random boxes prefers other moves.
+#   nohup timeout 60m .venv/bin/python recipes/train.py --algo alphabpp \
 #       --config recipes/configs/alphabpp_cpu_warm.yaml --run-dir runs/alphabpp_cut1_warm \
 #       --no-progress > runs/alphabpp_cut1_warm.log 2>&1 &
 data: cut1
@@ -20,7 +29,8 @@ pretrain_epochs: 3
 num_envs: 64
 steps_per_iteration: 2   # 128 searched decisions per iteration
 simulations: 24
-oracle: true
+oracle: true            # the search knows the sequence (the paper's training setting)
+rollout_temperature: 0.0
 search_baseline: episode
 search_dtype: bfloat16
 net_width: 32
@@ -33,9 +43,9 @@ updates_per_iteration: 6
 lr: 0.0005
 lr_step: 3000            # updates; x0.5 each time
 lr_gamma: 0.5
-iterations: 1600         # ~3.2 s each here; `timeout` may end it first (checkpoints every 50)
-eval_every: 50
-eval_num: 100
+iterations: 1600         # `timeout` ends it first here (checkpoints every 50)
+eval_every: 25
+eval_num: 200
 checkpoint_every: 50
 threads: 1
 device: cpu

@@ -71,9 +71,9 @@ from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 
 from rlpack.algorithms.common import NetworkAlgorithm
 from rlpack.envs import PackingEnv
-from rlpack.models import EnvShape, NetConfig, PackingNet, observation_keys
+from rlpack.models import EnvShape, NetConfig, PackingNet, load_network, observation_keys
 from rlpack.objectives import AlphaBPPLoss
-from rlpack.planners import MCTS
+from rlpack.planners import MCTS, ItemModel
 from rlpack.policies import HEURISTICS, make_policy
 from rlpack.planners.rollout import rollout
 from rlpack.training import CommonConfig
@@ -104,6 +104,9 @@ class AlphaBPPConfig(CommonConfig):
     search_baseline: str = "episode"  # episode (paper) | step (greedy from the current state;
     #                                   with oracle off it keeps the planner's paired baselines)
     leaf_eval: str = "rollout"  # rollout (paper) | value (the paper's ablation)
+    rollout_temperature: float = 1.0  # rollouts sample softmax(logits / T); 0 = greedy rollouts
+    item_model: str = "uniform"  # non-oracle search's unseen items: uniform over size_range,
+    #                              or "training" (the frequencies of 1000 training sequences)
     c_puct: float = 0.3
     temperature: float = 0.0  # 0 = play the most visited action; > 0 samples visits^(1/T)
     dirichlet_alpha: float = 0.0  # root noise (0 = none)
@@ -133,6 +136,7 @@ class AlphaBPPConfig(CommonConfig):
     pretrain_teacher: str = ""
     pretrain_episodes: int = 16000  # teacher episodes on training sequences (own seed)
     pretrain_epochs: int = 3
+    init_network: str = ""  # a network.pt whose weights start the run (e.g. an earlier run's)
 
     def __post_init__(self) -> None:
         checks = [  # (field, requirement, ok)
@@ -142,6 +146,8 @@ class AlphaBPPConfig(CommonConfig):
             ("workers", ">= 1", self.workers >= 1),
             ("search_baseline", "in ('episode', 'step')", self.search_baseline in ("episode", "step")),
             ("leaf_eval", "in ('rollout', 'value')", self.leaf_eval in ("rollout", "value")),
+            ("rollout_temperature", ">= 0", self.rollout_temperature >= 0),
+            ("item_model", "in ('uniform', 'training')", self.item_model in ("uniform", "training")),
             ("search_dtype", f"in {tuple(DTYPES)}", self.search_dtype in DTYPES),
             ("keep_episodes", f"in {KEEP_CHOICES}", self.keep_episodes in KEEP_CHOICES),
             ("z_scale", "> 0", self.z_scale > 0),
@@ -403,6 +409,13 @@ def make_network(env: PackingEnv, cfg: AlphaBPPConfig) -> PackingNet:
     return PackingNet(EnvShape.from_env(env), config).to(cfg.device)
 
 
+def _item_model(env: PackingEnv, cfg: AlphaBPPConfig) -> ItemModel | None:
+    """The non-oracle search's model of unseen items (None: the planner's uniform default)."""
+    if cfg.item_model == "uniform" or cfg.oracle:
+        return None
+    return ItemModel.empirical(env.source.get(torch.arange(1000)), name=f"{cfg.data} training frequencies")
+
+
 def make_search_policy(env: PackingEnv, net: PackingNet, cfg: AlphaBPPConfig,
                        seed: int | None = None) -> SearchPolicy:
     """:class:`SearchPolicy` over an :class:`~rlpack.planners.MCTS` with ``net`` as prior and rollouts."""
@@ -410,6 +423,7 @@ def make_search_policy(env: PackingEnv, net: PackingNet, cfg: AlphaBPPConfig,
     prior = NetworkModule(net, "policy", dtype)
     value = NetworkModule(net, "value", dtype) if cfg.leaf_eval == "value" else None
     mcts = MCTS(env, simulations=cfg.simulations, rollout_policy="prior", prior_net=prior,
+                rollout_temperature=cfg.rollout_temperature, item_model=_item_model(env, cfg),
                 value_net=value, leaf_eval=cfg.leaf_eval, oracle=cfg.oracle, c_puct=cfg.c_puct,
                 temperature=cfg.temperature, dirichlet_alpha=cfg.dirichlet_alpha,
                 dirichlet_fraction=cfg.dirichlet_fraction, size_range=cfg.size_range,
@@ -457,6 +471,13 @@ class AlphaBPP(NetworkAlgorithm):
         torch.manual_seed(cfg.seed)
         self.env = make_env(cfg, num_envs=cfg.num_envs if cfg.workers == 1 else 1)
         self.net = make_network(self.env, cfg)
+        if cfg.init_network:
+            start = load_network(cfg.init_network, cfg.device)
+            if start.config != self.net.config or start.shape != self.net.shape:
+                raise ValueError(f"init_network {cfg.init_network!r}: its network "
+                                 f"({start.config}, {start.shape}) does not match this config's "
+                                 f"({self.net.config}, {self.net.shape})")
+            self.net.load_state_dict(start.state_dict())
         self.policy = make_search_policy(self.env, self.net, cfg)
         self.bin_volume = math.prod(cfg.bin_size)
         self.obs_keys = observation_keys(self.net)

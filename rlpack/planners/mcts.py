@@ -88,6 +88,8 @@ class MCTS(TensorDictModuleBase):
         rollout_policy: a heuristic name (``"first-fit"``, ... see
             :func:`rlpack.policies.make_policy`), a policy module writing ``action``, or
             ``"prior"`` (actions sampled from ``prior_net``, the paper's default).
+        rollout_temperature: ``"prior"`` rollouts sample ``softmax(logits / T)``
+            (1 = the paper's; 0 = greedy rollouts, only the drawn items vary).
         prior_net: module writing ``logits [N, A]`` from observation keys, or None.
         value_net: module writing ``state_value`` (a score in [-1, 1]); used when
             ``leaf_eval="value"`` (the paper's ablation).
@@ -122,6 +124,7 @@ class MCTS(TensorDictModuleBase):
         simulations: int = 100,
         rollout_policy: str | TensorDictModuleBase = "first-fit",
         prior_net: TensorDictModuleBase | None = None,
+        rollout_temperature: float = 1.0,
         value_net: TensorDictModuleBase | None = None,
         leaf_eval: str = "rollout",
         oracle: bool = False,
@@ -196,7 +199,8 @@ class MCTS(TensorDictModuleBase):
         self.rollout_name = rollout_policy if isinstance(rollout_policy, str) else None
         if rollout_policy == "prior":
             self.rollout_policy = LogitsPolicy(prior_net, sample=True, generator=self.generator,
-                                               logits_key=logits_key, autocast=network_dtype)
+                                               logits_key=logits_key, autocast=network_dtype,
+                                               temperature=rollout_temperature)
             self.baseline_policy = LogitsPolicy(prior_net, sample=False, logits_key=logits_key,
                                                 autocast=network_dtype)
         else:

@@ -76,6 +76,8 @@ class LogitsPolicy(TensorDictModuleBase):
         net: a ``TensorDictModuleBase`` reading observation keys and writing ``logits_key``.
         sample: sample from the masked softmax (rollouts) or take the argmax (baseline).
         generator: random stream for sampling.
+        temperature: sample from ``softmax(logits / temperature)`` (1 = the network's own
+            distribution; smaller is sharper; 0 = the argmax, like ``sample=False``).
         logits_key: where ``net`` writes its logits.
         autocast: run ``net`` under ``torch.autocast`` with this dtype (e.g. ``torch.bfloat16``).
     """
@@ -84,10 +86,13 @@ class LogitsPolicy(TensorDictModuleBase):
 
     def __init__(self, net: TensorDictModuleBase, sample: bool = True,
                  generator: torch.Generator | None = None, logits_key: str = "logits",
-                 autocast: torch.dtype | None = None):
+                 autocast: torch.dtype | None = None, temperature: float = 1.0):
         super().__init__()
+        if temperature < 0:
+            raise ValueError(f"temperature must be >= 0, got {temperature!r}")
         self.net = net
-        self.sample = bool(sample)
+        self.sample = bool(sample) and temperature > 0
+        self.temperature = float(temperature)
         self.generator = generator
         self.logits_key = logits_key
         self.autocast = autocast
@@ -97,7 +102,7 @@ class LogitsPolicy(TensorDictModuleBase):
         mask = tensordict.get("action_mask")
         logits = masked_logits(self.net, tensordict, self.logits_key, self.autocast)
         if self.sample:
-            probs = torch.softmax(logits.float(), -1)
+            probs = torch.softmax(logits.float() / self.temperature, -1)
             probs = torch.where(mask.any(-1, keepdim=True), probs, 1.0)
             action = torch.multinomial(probs, 1, generator=self.generator).squeeze(-1)
         else:
