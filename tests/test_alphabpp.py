@@ -293,3 +293,17 @@ def test_init_network_starts_from_a_saved_network(tmp_path):
         AlphaBPP(tiny(net_width=16, init_network=str(tmp_path / "net.pt")))
     for a in (first, second):
         a.close()
+
+
+def test_play_network_acts_greedily_and_keeps_the_search_targets():
+    from rlpack.models import masked_logits
+    algo = AlphaBPP(tiny(play="network", simulations=8))
+    td = algo.env.reset()
+    out = algo.policy(td.clone())
+    greedy = masked_logits(algo.net.policy_logits(td["height_map"], td["buffer"]), td["action_mask"])
+    assert torch.equal(out["action"], greedy.argmax(-1))
+    assert torch.allclose(out["mcts_policy"].sum(-1), torch.ones(td.shape[0]))
+    algo.iteration(0)
+    algo.close()
+    with pytest.raises(ValueError, match="play"):
+        tiny(play="oracle")

@@ -113,6 +113,9 @@ class AlphaBPPConfig(CommonConfig):
     dirichlet_fraction: float = 0.25
     search_dtype: str = "float32"  # network precision inside the search: float32 | bfloat16
     steps_per_iteration: int = 1  # env steps per env row per iteration
+    play: str = "search"  # search (paper): act with the search's move | network: act with the
+    #                       greedy network and learn the search's policy at the states the
+    #                       network itself reaches (DAgger, Ross et al. 2011)
     workers: int = 1  # 1 = Collector; >= 2 = MultiSyncCollector with that many processes
     # targets
     keep_episodes: str = "not_worse"  # all | not_worse | better (than the baseline)
@@ -145,6 +148,7 @@ class AlphaBPPConfig(CommonConfig):
             ("steps_per_iteration", ">= 1", self.steps_per_iteration >= 1),
             ("workers", ">= 1", self.workers >= 1),
             ("search_baseline", "in ('episode', 'step')", self.search_baseline in ("episode", "step")),
+            ("play", "in ('search', 'network')", self.play in ("search", "network")),
             ("leaf_eval", "in ('rollout', 'value')", self.leaf_eval in ("rollout", "value")),
             ("rollout_temperature", ">= 0", self.rollout_temperature >= 0),
             ("item_model", "in ('uniform', 'training')", self.item_model in ("uniform", "training")),
@@ -238,9 +242,14 @@ class SearchPolicy(TensorDictModuleBase):
 
     Writes ``action``, ``mcts_policy``, ``root_value`` and ``episode_baseline``.
 
+    With ``play="network"`` the written ``action`` is the baseline policy's (the greedy
+    network's) instead of the search's, while ``mcts_policy`` stays the search's: the
+    targets are then labelled at the states the network reaches (DAgger).
+
     Args:
         mcts: the planner (built with the network as ``prior_net``).
         search_baseline: ``"episode"`` or ``"step"``.
+        play: ``"search"`` (the paper) or ``"network"``.
 
     Examples:
         >>> from rlpack.envs import PackingEnv
@@ -254,12 +263,15 @@ class SearchPolicy(TensorDictModuleBase):
         (torch.Size([2, 16]), True)
     """
 
-    def __init__(self, mcts: MCTS, search_baseline: str = "episode"):
+    def __init__(self, mcts: MCTS, search_baseline: str = "episode", play: str = "search"):
         super().__init__()
         if search_baseline not in ("episode", "step"):
             raise ValueError(f"search_baseline must be 'episode' or 'step', got {search_baseline!r}")
+        if play not in ("search", "network"):
+            raise ValueError(f"play must be 'search' or 'network', got {play!r}")
         self.mcts = mcts
         self.search_baseline = search_baseline
+        self.play = play
         self.in_keys = list(dict.fromkeys(list(mcts.in_keys) + ["sequence", "buffer_index", "done"]))
         self.out_keys = ["action", "mcts_policy", "root_value", "episode_baseline"]
         self._extra = ("placed_item", "placed_size", "placed_position")
@@ -287,6 +299,10 @@ class SearchPolicy(TensorDictModuleBase):
         out = self.mcts(search_td)
         for key in ("action", "mcts_policy", "root_value"):
             tensordict.set(key, out.get(key))
+        if self.play == "network":
+            with torch.no_grad():
+                played = self.mcts.baseline_policy(tensordict.select(*self.mcts.baseline_policy.in_keys))
+            tensordict.set("action", played.get("action").to(device))
         tensordict.set("episode_baseline", base)
         return tensordict
 
@@ -428,7 +444,7 @@ def make_search_policy(env: PackingEnv, net: PackingNet, cfg: AlphaBPPConfig,
                 temperature=cfg.temperature, dirichlet_alpha=cfg.dirichlet_alpha,
                 dirichlet_fraction=cfg.dirichlet_fraction, size_range=cfg.size_range,
                 backend="torch", seed=cfg.seed if seed is None else seed)
-    return SearchPolicy(mcts, cfg.search_baseline)
+    return SearchPolicy(mcts, cfg.search_baseline, cfg.play)
 
 
 def _worker_env(cfg: AlphaBPPConfig, worker: int) -> PackingEnv:
