@@ -186,3 +186,15 @@ def test_results_table_training_summary(tmp_path):
     summary = ns["training_summary"](tmp_path)
     assert (summary["frames"], summary["iterations"], summary["wall_time_s"]) == (30, 3, 4.5)
     assert summary["config"] == {"data": "cut1"} and summary["held_out_eval"] == [[30, 0.6123]]
+
+
+def test_search_study_writes_one_row_per_setting(tmp_path):
+    ckpt = ROOT / "docs" / "results" / "alphabpp_cut1_warm_network.pt"
+    if not ckpt.exists():
+        pytest.skip("no committed AlphaBPP network")
+    ns = recipe("search_study.py")
+    doc = ns["main"](["--checkpoint", str(ckpt), "--num", "2", "--simulations", "2",
+                      "--out", str(tmp_path / "study.json")])
+    assert len(doc["rows"]) == 1 + len(ns["SETTINGS"])
+    assert [r["oracle"] for r in doc["rows"]][:3] == [False, True, True]
+    assert json.loads((tmp_path / "study.json").read_text())["rows"] == json.loads(json.dumps(doc["rows"]))
