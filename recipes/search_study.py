@@ -8,7 +8,7 @@ cannot teach it; an oracle search far above it teaches moves that depend on item
 network never sees. Prints one line per setting and writes a JSON file::
 
     python recipes/search_study.py --checkpoint docs/results/alphabpp_cut1_warm_network.pt \\
-        --out docs/results/search_study_cut1.json
+        --out docs/studies/search_cut1_warm.json
 
 Every setting is evaluated with ``rlpack.evaluation.evaluate`` (placements replayed on
 fresh height maps); the ``oracle`` settings are labelled as such.

@@ -198,3 +198,9 @@ def test_search_study_writes_one_row_per_setting(tmp_path):
     assert len(doc["rows"]) == 1 + len(ns["SETTINGS"])
     assert [r["oracle"] for r in doc["rows"]][:3] == [False, True, True]
     assert json.loads((tmp_path / "study.json").read_text())["rows"] == json.loads(json.dumps(doc["rows"]))
+
+
+def test_committed_results_render():
+    """Every rows file in docs/results/ has the row schema (other JSON belongs elsewhere)."""
+    text = recipe("results_table.py")["render_markdown"](ROOT / "docs" / "results")
+    assert "## k=0, b=1" in text and "| best |" in text

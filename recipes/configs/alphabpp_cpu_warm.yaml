@@ -5,15 +5,17 @@
 #   16,000 training episodes (3 epochs, ~4.5 minutes here: 291k decisions, 72.5% agreement),
 #   so the search starts from a ~67% prior instead of a random one (alphabpp_cpu.yaml's
 #   cold start plateaued at ~59% for the network alone);
-# - greedy rollouts (rollout_temperature 0) in the oracle search: with the warm prior,
-#   24 simulations reach 92.9% on held-out CUT-1 sequences against 75.4% with rollouts
-#   sampled at temperature 1 (the greedy network alone: 68.7%);
+# - greedy rollouts (rollout_temperature 0) in the oracle search: with the supervised
+#   network as prior, 24 simulations reach 85.2% on 48 held-out CUT-1 sequences against
+#   81.6% with rollouts sampled at temperature 1 (the network alone: 65.9%;
+#   docs/studies/search_cut1_sl.json);
 # - a lower learning rate for the fine-tuning; 200 held-out sequences per evaluation
 #   (network_best.pt is chosen on them, never on the test set).
-# The non-oracle search is not an option on CUT-1 here: with i.i.d. draws for the unseen
-# items (uniform or the training frequencies) 24 simulations score 58-61%, below the greedy
-# network (68.7%): CUT futures are the pieces that fill the bin's gaps, and a search
-# that plans for random boxes prefers other moves.
+# Result (docs/results/alphabpp.json): 66.7% on Zhao's CUT-1 after the supervised stage,
+# 66.6% after 12 more minutes of this loop (182 iterations): the oracle's moves did not
+# raise the network.
+# The non-oracle variant: --no-oracle --search-baseline step --rollout-temperature 0
+# (paired baselines; 68.2% in the same study, using only what the robot sees).
 #   nohup timeout 60m .venv/bin/python recipes/train.py --algo alphabpp \
 #       --config recipes/configs/alphabpp_cpu_warm.yaml --run-dir runs/alphabpp_cut1_warm \
 #       --no-progress > runs/alphabpp_cut1_warm.log 2>&1 &
