@@ -23,11 +23,9 @@ import time
 
 import torch
 
-from rlpack.algorithms.alphabpp import AlphaBPPConfig
-from rlpack.algorithms.common import make_eval_set
-from rlpack.data import make_sequences
+from rlpack.algorithms.alphabpp import AlphaBPPConfig, make_item_model
+from rlpack.algorithms.common import make_env, make_eval_set
 from rlpack.evaluation import evaluate, set_threads, versions, write_json
-from rlpack.planners import ItemModel
 
 # name -> MCTS settings (besides the network as prior and "prior" rollouts)
 SETTINGS = {
@@ -56,9 +54,8 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = AlphaBPPConfig(data=args.data, eval_data=args.data, eval_num=args.num)
     data = make_eval_set(cfg)  # the training recipe's held-out set: seed eval_seed, never training
     env_kw = dict(bin_size=cfg.bin_size, buffer_size=1, rotations=0, rules=cfg.rules)
-    training_items = ItemModel.empirical(make_sequences(args.data, 1000, seed=cfg.seed, bin_size=cfg.bin_size,
-                                                        size_range=cfg.size_range),
-                                         name=f"{args.data} training frequencies")
+    training = AlphaBPPConfig(data=args.data, eval_data=args.data, oracle=False, item_model="training")
+    training_items = make_item_model(make_env(training, num_envs=1), training)  # as training builds it
     rows = []
 
     def run(name: str, policy: str, kwargs: dict, oracle: bool) -> None:

@@ -74,8 +74,8 @@ from rlpack.envs import PackingEnv
 from rlpack.models import EnvShape, NetConfig, PackingNet, load_network, observation_keys
 from rlpack.objectives import AlphaBPPLoss
 from rlpack.planners import MCTS, ItemModel
-from rlpack.policies import HEURISTICS, make_policy
 from rlpack.planners.rollout import rollout
+from rlpack.policies import HEURISTICS, make_policy
 from rlpack.training import CommonConfig
 from rlpack.transforms import SymmetryExpand
 
@@ -425,8 +425,10 @@ def make_network(env: PackingEnv, cfg: AlphaBPPConfig) -> PackingNet:
     return PackingNet(EnvShape.from_env(env), config).to(cfg.device)
 
 
-def _item_model(env: PackingEnv, cfg: AlphaBPPConfig) -> ItemModel | None:
-    """The non-oracle search's model of unseen items (None: the planner's uniform default)."""
+def make_item_model(env: PackingEnv, cfg: AlphaBPPConfig) -> ItemModel | None:
+    """The non-oracle search's model of unseen items: ``None`` (the planner's uniform
+    default) or, with ``item_model="training"``, the item frequencies of the env's first
+    1000 training sequences."""
     if cfg.item_model == "uniform" or cfg.oracle:
         return None
     return ItemModel.empirical(env.source.get(torch.arange(1000)), name=f"{cfg.data} training frequencies")
@@ -439,7 +441,7 @@ def make_search_policy(env: PackingEnv, net: PackingNet, cfg: AlphaBPPConfig,
     prior = NetworkModule(net, "policy", dtype)
     value = NetworkModule(net, "value", dtype) if cfg.leaf_eval == "value" else None
     mcts = MCTS(env, simulations=cfg.simulations, rollout_policy="prior", prior_net=prior,
-                rollout_temperature=cfg.rollout_temperature, item_model=_item_model(env, cfg),
+                rollout_temperature=cfg.rollout_temperature, item_model=make_item_model(env, cfg),
                 value_net=value, leaf_eval=cfg.leaf_eval, oracle=cfg.oracle, c_puct=cfg.c_puct,
                 temperature=cfg.temperature, dirichlet_alpha=cfg.dirichlet_alpha,
                 dirichlet_fraction=cfg.dirichlet_fraction, size_range=cfg.size_range,

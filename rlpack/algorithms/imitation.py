@@ -95,7 +95,6 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
     data = data.to(device)
     optimizer = torch.optim.Adam(net.policy_parameters(), lr=lr)
     t0, n, updates = time.perf_counter(), data.shape[0], 0
-    loss_sum = hits = torch.zeros((), device=device)
     for _ in range(epochs):
         order = torch.randperm(n, generator=generator).to(device)
         loss_sum = hits = torch.zeros((), device=device)
