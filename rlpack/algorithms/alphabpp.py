@@ -70,6 +70,7 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 
 from rlpack.algorithms.common import NetworkAlgorithm
+from rlpack.data import GENERATORS, make_sequences
 from rlpack.envs import PackingEnv
 from rlpack.models import EnvShape, NetConfig, PackingNet, load_network, observation_keys
 from rlpack.objectives import AlphaBPPLoss
@@ -81,6 +82,7 @@ from rlpack.transforms import SymmetryExpand
 
 from .common import make_env, make_eval_set
 from .imitation import fit_policy, teacher_steps
+from .self_critical import paired_episodes, self_critical_loss
 
 __all__ = ["AlphaBPP", "AlphaBPPConfig", "EpisodeAssembler", "NetworkModule", "SearchPolicy"]
 
@@ -139,6 +141,14 @@ class AlphaBPPConfig(CommonConfig):
     pretrain_teacher: str = ""
     pretrain_episodes: int = 16000  # teacher episodes on training sequences (own seed)
     pretrain_epochs: int = 3
+    pretrain_lr_decay: float = 1.0  # the warm start's learning rate (lr) x this after each epoch
+    # AlphaGo's RL stage (not in the seed paper): after the warm start, before any search,
+    # rl_iterations policy-gradient updates against the greedy network's return on the same
+    # sequences (see rlpack.algorithms.self_critical); each is one iteration of the run
+    rl_iterations: int = 0
+    rl_sequences: int = 32  # training sequences per update, each played greedily once and
+    rl_samples: int = 4  # ... this many times sampling the policy
+    rl_lr: float = 2e-5  # Adam, policy parameters only
     init_network: str = ""  # a network.pt whose weights start the run (e.g. an earlier run's)
 
     def __post_init__(self) -> None:
@@ -170,6 +180,11 @@ class AlphaBPPConfig(CommonConfig):
             ("eval_num", ">= 1", self.eval_num >= 1),
             ("pretrain_episodes", ">= 1", self.pretrain_episodes >= 1),
             ("pretrain_epochs", ">= 1", self.pretrain_epochs >= 1),
+            ("pretrain_lr_decay", "in (0, 1]", 0 < self.pretrain_lr_decay <= 1),
+            ("rl_iterations", ">= 0", self.rl_iterations >= 0),
+            ("rl_sequences", ">= 1", self.rl_sequences >= 1),
+            ("rl_samples", ">= 1", self.rl_samples >= 1),
+            ("rl_lr", "> 0", self.rl_lr > 0),
         ]
         bad = [f"{name} {need} (got {getattr(self, name)!r})" for name, need, ok in checks if not ok]
         if self.pretrain_teacher and self.pretrain_teacher not in HEURISTICS:
@@ -513,6 +528,10 @@ class AlphaBPP(NetworkAlgorithm):
         self.updates = 0
         self.samples_written = 0
         self.pretrained = not cfg.pretrain_teacher
+        self._checkpoint_due = False
+        self.rl_done = 0
+        self.rl_optimizer = torch.optim.Adam(self.net.policy_parameters(), lr=cfg.rl_lr)
+        self.rl_generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed + 7919)
 
     # ------------------------------------------------------------------ building
     def _make_replay(self) -> TensorDictPrioritizedReplayBuffer:
@@ -586,16 +605,57 @@ class AlphaBPP(NetworkAlgorithm):
                              self.obs_keys)
         data.set("height_map", data.get("height_map").to(torch.int16))
         metrics = fit_policy(self.net, data, cfg.pretrain_epochs, cfg.batch_size, cfg.lr,
-                             generator=torch.Generator().manual_seed(cfg.seed))
+                             generator=torch.Generator().manual_seed(cfg.seed),
+                             lr_decay=cfg.pretrain_lr_decay)
         if cfg.workers > 1:
             self.collector.update_policy_weights_()
-        self.pretrained = True
+        self.pretrained = self._checkpoint_due = True
         return metrics
+
+    def rl_iteration(self) -> dict[str, float]:
+        """One self-critical policy-gradient update (:mod:`.self_critical`), no search.
+
+        Its sequences are training sequences ``rl_done * rl_sequences ...`` of the
+        generator at seed ``seed + 7919`` (or of the training file, cyclically).
+        """
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        batch, metrics = paired_episodes(self.net, self._rl_sequences(), cfg.rl_samples,
+                                         self._env_kwargs(), self.rl_generator)
+        loss = self_critical_loss(self.net, batch, cfg.rl_sequences * cfg.rl_samples)
+        self.rl_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.rl_optimizer.step()
+        self.rl_done += 1
+        self.frames_done += int(metrics["rl/steps"])
+        if self.rl_done == cfg.rl_iterations and cfg.workers > 1:
+            self.collector.update_policy_weights_()
+        metrics.update({"rl/loss": float(loss.detach()), "rl/iterations": float(self.rl_done),
+                        "time/rl_s": time.perf_counter() - t0})
+        return metrics
+
+    def _rl_sequences(self) -> list[Tensor]:
+        cfg, n = self.cfg, self.cfg.rl_sequences
+        first = self.rl_done * n
+        if cfg.data in GENERATORS:
+            return make_sequences(cfg.data, n, first=first, seed=cfg.seed + 7919,
+                                  bin_size=cfg.bin_size, size_range=cfg.size_range,
+                                  length=cfg.sequence_length)
+        pool = self.env.source.data  # [S, T, 3], zero rows pad
+        return [pool[(first + i) % len(pool)] for i in range(n)]
+
+    def _env_kwargs(self) -> dict[str, Any]:
+        cfg = self.cfg
+        return dict(bin_size=cfg.bin_size, buffer_size=cfg.buffer_size, rotations=cfg.rotations,
+                    lookahead=cfg.lookahead, rules=cfg.rules, device=cfg.device)
 
     def iteration(self, index: int) -> dict[str, float]:
         """Collect ``num_envs * steps_per_iteration`` searched steps, store, update
-        (the first call runs :meth:`pretrain` first, when configured)."""
+        (the first call runs :meth:`pretrain` first, when configured; the first
+        ``rl_iterations`` calls are :meth:`rl_iteration` instead)."""
         warm_start = {} if self.pretrained else self.pretrain()
+        if self.rl_done < self.cfg.rl_iterations:
+            return {**warm_start, **self.rl_iteration()}
         t0 = time.perf_counter()
         batch = next(self._batches)
         collect_s = time.perf_counter() - t0
@@ -622,6 +682,11 @@ class AlphaBPP(NetworkAlgorithm):
         return metrics
 
     # ------------------------------------------------------------------ Algorithm API
+    def checkpoint_due(self) -> bool:
+        """True once, right after the warm start: a crash then never redoes it."""
+        due, self._checkpoint_due = self._checkpoint_due, False
+        return due
+
     def state_dict(self) -> dict[str, Any]:
         """Network, optimizer, schedule, replay, pending steps, collector rows, streams, counters."""
         state = {
@@ -635,6 +700,8 @@ class AlphaBPP(NetworkAlgorithm):
             "counters": {"frames": self.frames_done, "updates": self.updates,
                          "samples_written": self.samples_written},
             "pretrained": self.pretrained,
+            "rl": {"done": self.rl_done, "optimizer": self.rl_optimizer.state_dict(),
+                   "generator": self.rl_generator.get_state()},
             "workers": self.cfg.workers,
         }
         if self.cfg.workers == 1:
@@ -656,6 +723,10 @@ class AlphaBPP(NetworkAlgorithm):
         self.frames_done, self.updates = int(counters["frames"]), int(counters["updates"])
         self.samples_written = int(counters["samples_written"])
         self.pretrained = bool(state.get("pretrained", True))
+        if "rl" in state:
+            self.rl_done = int(state["rl"]["done"])
+            self.rl_optimizer.load_state_dict(state["rl"]["optimizer"])
+            self.rl_generator.set_state(state["rl"]["generator"])
         if self.cfg.workers == 1 and state.get("workers", 1) == 1:
             self.assembler.load_state_dict(state["assembler"])
             self.env.source.position = int(state["env"]["source_position"])

@@ -73,7 +73,8 @@ def teacher_steps(env: PackingEnv, teacher: TensorDictModuleBase, episodes: int,
 
 
 def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: int = 256,
-               lr: float = 1e-3, generator: torch.Generator | None = None) -> dict[str, float]:
+               lr: float = 1e-3, generator: torch.Generator | None = None,
+               lr_decay: float = 1.0) -> dict[str, float]:
     """Minimise the masked cross-entropy of ``net``'s policy to ``data["action"]``.
 
     Args:
@@ -83,6 +84,7 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
         batch_size: minibatch size.
         lr: Adam's learning rate (a fresh optimiser: the caller's schedule is untouched).
         generator: shuffling RNG (default: torch's global one).
+        lr_decay: the learning rate's factor after each epoch (1 = constant).
 
     Returns:
         ``pretrain/loss`` and ``pretrain/accuracy`` (agreement with the teacher) of the
@@ -90,10 +92,13 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
     """
     if epochs < 1 or batch_size < 1:
         raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
+    if not 0 < lr_decay <= 1:
+        raise ValueError(f"lr_decay must be in (0, 1], got {lr_decay}")
     keys = ["height_map", "buffer"] + (["lookahead"] if net.shape.lookahead else [])
     device = net.policy_head.weight.device
     data = data.to(device)
     optimizer = torch.optim.Adam(net.policy_parameters(), lr=lr)
+    schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, lr_decay)
     t0, n, updates = time.perf_counter(), data.shape[0], 0
     for _ in range(epochs):
         order = torch.randperm(n, generator=generator).to(device)
@@ -110,6 +115,7 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
             updates += 1
             loss_sum = loss_sum + loss.detach() * len(target)
             hits = hits + (logits.detach().argmax(-1) == target).sum()
+        schedule.step()
     return {"pretrain/loss": float(loss_sum) / n, "pretrain/accuracy": float(hits) / n,
             "pretrain/samples": float(n), "pretrain/updates": float(updates),
             "pretrain/time_s": time.perf_counter() - t0}

@@ -67,6 +67,11 @@ class Algorithm(abc.ABC):
         """Environment steps collected so far (the x axis of the curves)."""
         return 0
 
+    def checkpoint_due(self) -> bool:
+        """True to have :func:`train` checkpoint after this iteration whatever the cadence
+        (e.g. after a long one-off stage that a crash must not make it redo)."""
+        return False
+
 
 def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
     """Run ``algo`` for ``cfg.iterations`` iterations with logs, evaluation and checkpoints.
@@ -114,7 +119,8 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
                 algo.export_network(run_dir / "network_best.pt")
         logger.log(metrics, step=algo.frames)
         bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items() if k.startswith(("eval/", "loss"))})
-        if done % max(cfg.checkpoint_every, 1) == 0 or done == cfg.iterations:
+        if (done % max(cfg.checkpoint_every, 1) == 0 or done == cfg.iterations
+                or algo.checkpoint_due()):
             checkpoint(done)
     if start >= cfg.iterations and not (run_dir / "network.pt").exists():
         checkpoint(start)

@@ -1,0 +1,139 @@
+"""AlphaBPP's RL stage: paired greedy/sampled episodes, the self-critical loss, the stage's state."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from rlpack.algorithms.alphabpp import AlphaBPP, AlphaBPPConfig
+from rlpack.algorithms.imitation import fit_policy
+from rlpack.algorithms.self_critical import paired_episodes, self_critical_loss
+from rlpack.data import make_sequences
+from rlpack.envs import PackingEnv
+from rlpack.evaluation import Dataset, evaluate
+from rlpack.models import NetworkPolicy, from_env
+from rlpack.training import load_checkpoint
+from rlpack.training.loop import train
+
+BIN = (4, 4, 4)
+ENV = {"bin_size": BIN}
+TINY = dict(bin_size=BIN, size_range=(1, 2), data="cut1", eval_data="cut1", num_envs=2,
+            net_width=8, net_depth=2, simulations=4, steps_per_iteration=2, batch_size=16,
+            min_replay=16, updates_per_iteration=1, replay_size=1024, eval_num=2, eval_every=0,
+            wandb="disabled", progress=False, rl_iterations=2, rl_sequences=3, rl_samples=2)
+
+
+def _net(seed: int = 0):
+    torch.manual_seed(seed)
+    return from_env(PackingEnv(batch_size=1, bin_size=BIN, size_range=(1, 2)), "tiny")
+
+
+def _sequences(num: int = 4):
+    return make_sequences("cut1", num, seed=11, bin_size=BIN, size_range=(1, 2))
+
+
+def test_greedy_rows_score_what_the_greedy_network_scores():
+    net, seqs = _net(), _sequences()
+    _, stats = paired_episodes(net, seqs, samples=2, env_kwargs=ENV,
+                               generator=torch.Generator().manual_seed(0))
+    greedy = evaluate(NetworkPolicy(net), Dataset("cut1", list(range(4)), seqs, "cut1", 11),
+                      bin_size=BIN)
+    assert stats["rl/greedy_return"] == pytest.approx(10 * float(greedy.utilization.mean()))
+
+
+def test_advantages_are_paired_per_sequence_and_cover_every_sampled_step():
+    net, seqs = _net(), _sequences(3)
+    batch, stats = paired_episodes(net, seqs, samples=3, env_kwargs=ENV,
+                                   generator=torch.Generator().manual_seed(1))
+    # every sampled decision is feasible; greedy decisions are not in the batch
+    assert batch["action_mask"].gather(1, batch["action"][:, None]).all()
+    # one greedy and three sampled episodes per sequence, each at most one step per item
+    assert batch.shape[0] < stats["rl/steps"] <= 4 * sum(len(s) for s in seqs)
+    # one advantage per sampled episode, and they average to sampled minus greedy return
+    episodes = torch.unique(batch["episode"])
+    assert len(episodes) == 9 and not bool((episodes % 4 == 0).any())
+    per_episode = [batch["advantage"][batch["episode"] == e] for e in episodes]
+    assert all(bool((a == a[0]).all()) for a in per_episode)
+    mean = float(torch.stack([a[0] for a in per_episode]).double().mean())
+    assert mean == pytest.approx(stats["rl/sampled_return"] - stats["rl/greedy_return"], abs=1e-5)
+
+
+def test_a_policy_without_choice_has_zero_advantage_and_zero_loss():
+    net, seqs = _net(), _sequences(2)
+    ramp = -1e4 * torch.arange(net.shape.num_actions, dtype=torch.float32)
+    # logits falling steeply with the action index: sampling always gives the argmax
+    net.policy_logits = lambda height_map, buffer: ramp.expand(height_map.shape[0], -1)
+    batch, stats = paired_episodes(net, seqs, samples=2, env_kwargs=ENV,
+                                   generator=torch.Generator().manual_seed(0))
+    assert stats["rl/sampled_return"] == stats["rl/greedy_return"]
+    assert torch.count_nonzero(batch["advantage"]) == 0
+    assert float(self_critical_loss(net, batch, episodes=4)) == 0.0
+
+
+def test_loss_against_hand_computed_uniform_policy():
+    net, seqs = _net(), _sequences(2)
+    batch, _ = paired_episodes(net, seqs, samples=2, env_kwargs=ENV,
+                               generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():  # all logits 0: log p = -log(number of feasible actions)
+        for p in net.policy_parameters():
+            p.zero_()
+    feasible = batch["action_mask"].sum(-1).double()
+    expected = float((batch["advantage"].double() * feasible.log()).sum() / 4)
+    assert float(self_critical_loss(net, batch, episodes=4)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_rl_stage_runs_first_then_the_search_and_survives_a_checkpoint():
+    cfg = AlphaBPPConfig(**TINY)
+    algo = AlphaBPP(cfg)
+    value_before = [p.clone() for p in algo.net.value_parameters()]
+    first = algo.iteration(0)
+    assert first["rl/iterations"] == 1 and algo.frames == first["rl/steps"]
+    assert all(torch.equal(a, b) for a, b in zip(value_before, algo.net.value_parameters()))
+    state = algo.state_dict()
+    again = AlphaBPP(cfg)
+    again.load_state_dict(state)
+    assert again.rl_done == 1
+    second = again.iteration(1)
+    assert second["rl/iterations"] == 2
+    assert "rl/iterations" not in again.iteration(2)  # the stage is over: a search iteration
+    for a in (algo, again):
+        a.close()
+
+
+def test_rl_sequences_continue_the_stream_after_a_resume():
+    algo = AlphaBPP(AlphaBPPConfig(**TINY))
+    first = algo._rl_sequences()
+    algo.rl_done = 1
+    second = algo._rl_sequences()
+    assert not any(torch.equal(a, b) for a in first for b in second)
+    algo.close()
+
+
+def test_pretrain_is_checkpointed_at_once(tmp_path):
+    cfg = AlphaBPPConfig(**{**TINY, "rl_iterations": 0, "pretrain_teacher": "first-fit",
+                            "pretrain_episodes": 8, "pretrain_epochs": 1, "iterations": 1,
+                            "checkpoint_every": 100, "run_dir": str(tmp_path / "run")})
+    algo = AlphaBPP(cfg)
+    assert algo.checkpoint_due() is False
+    algo.iteration(0)
+    assert algo.checkpoint_due() is True and algo.checkpoint_due() is False
+    algo.close()
+    cfg = AlphaBPPConfig(**{**cfg.__dict__, "iterations": 2, "run_dir": str(tmp_path / "run2")})
+    algo = AlphaBPP(cfg)
+    try:
+        train(algo, cfg)
+    finally:
+        algo.close()
+    assert load_checkpoint(tmp_path / "run2" / "checkpoint.pt")["iteration"] == 2
+
+
+def test_fit_policy_lr_decay_and_rl_config_errors():
+    with pytest.raises(ValueError, match="lr_decay"):
+        fit_policy(_net(), None, epochs=1, lr_decay=0.0)
+    for field, value in [("rl_sequences", 0), ("rl_samples", 0), ("rl_lr", 0.0),
+                         ("rl_iterations", -1), ("pretrain_lr_decay", 1.5)]:
+        with pytest.raises(ValueError, match=field):
+            AlphaBPPConfig(**{**TINY, field: value})
+    assert math.isclose(AlphaBPPConfig().rl_lr, 2e-5)
