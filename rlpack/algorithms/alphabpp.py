@@ -33,6 +33,14 @@ One :meth:`AlphaBPP.iteration` is:
    ``(v - z)^2 - pi . log p + L2``); the learning rate is multiplied by ``lr_gamma``
    every ``lr_step`` updates (the paper: "decreased as the training progresses").
 
+Before the first iteration two optional stages of AlphaGo's pipeline (Silver et al.
+2016; not in the seed paper, off by default) prepare the policy network: the
+supervised fit to a heuristic's moves (``pretrain_*``, :mod:`.imitation`), then
+``rl_iterations`` self-critical policy-gradient iterations against the greedy network's
+return on the same sequences (``rl_*``, :mod:`.self_critical`); each RL update is one
+iteration of the run (so checkpoints, logs and held-out evaluations cover it), and the
+search iterations follow.
+
 Networks: one :class:`~rlpack.models.PackingNet` holding the paper's two independent
 conv stacks (``net_width`` x ``net_depth``; paper 128 x 6), tanh value.
 
