@@ -20,6 +20,14 @@ checked against the printed numbers (skip with ``--no-check``).
 ``--data`` takes one or more of: a generator name (``rs``, ``cut1``, ``cut2``; then
 ``--first/--num/--seed`` pick the generated sequences), ``zhao:cut1|cut2|rs`` (Zhao et
 al.'s test files), or a path to a Zhao ``.pt`` / JSON sequence file.
+
+``--against POLICY`` also runs a second policy (a heuristic name, default settings) on
+the same sequences and prints the paired difference (mean, standard error, wins / ties /
+losses per sequence; ``rlpack.evaluation.paired_difference``), the fair way to say
+whether one policy beats another on 100 sequences::
+
+    python recipes/evaluate.py --policy network --checkpoint run/network.pt \
+        --data zhao:cut1 --first 1 --num 100 --buffer-size 1 --against best
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ import time
 
 from rlpack.evaluation import (
     evaluate,
+    paired_difference,
     set_threads,
     load_dataset,
     read_jsonl,
@@ -67,6 +76,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--render", type=int, default=1, metavar="N",
                    help="write a PNG of the first N episodes (default: 1)")
     p.add_argument("--no-check", action="store_true", help="skip the replay check of the plans")
+    p.add_argument("--against", default=None, choices=sorted(POLICIES), metavar="POLICY",
+                   help="also run this policy (default settings) on the same sequences and print "
+                        "the paired difference")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     mcts = p.add_argument_group("planner (--policy mcts)")
     mcts.add_argument("--simulations", type=int, default=None, help="simulations per decision (100)")
@@ -139,6 +151,14 @@ def main(argv: list[str] | None = None) -> dict:
                                 backend=args.backend, device=args.device,
                                 progress=not args.no_progress))
     cells = [r.to_json() for r in results]
+    env_kw = dict(bin_size=args.bin, buffer_size=args.buffer_size, rotations=args.rotations,
+                  rules=args.rules, lookahead=args.lookahead, backend=args.backend,
+                  device=args.device)
+    if args.against:
+        for cell, data, result in zip(cells, datasets, results):
+            other = evaluate(args.against, data, **env_kw)
+            cell["against"] = {"policy": args.against, **other.summary(),
+                               "difference": paired_difference(result, other)}
     summary = {
         "config": {"policy": args.policy, "checkpoint": args.checkpoint,
                    "policy_kwargs": args.policy_kwargs, "data": args.data, "first": args.first,
@@ -167,6 +187,12 @@ def main(argv: list[str] | None = None) -> dict:
           f"bin {'x'.join(map(str, args.bin))}, {args.num} sequences from index {args.first}")
     label = f"{args.policy} (ORACLE)" if summary["oracle"] else args.policy
     print(format_table(label, args.rotations, args.buffer_size, cells))
+    for cell in cells if args.against else []:
+        gap = cell["against"]["difference"]
+        print(f"{cell['dataset']}: minus {args.against} "
+              f"({100 * cell['against']['mean']['utilization']:.1f}%) = "
+              f"{100 * gap['mean']:+.2f} points (paired ±{100 * gap['stderr']:.2f}); "
+              f"wins / ties / losses {gap['wins']} / {gap['ties']} / {gap['losses']}")
     if args.physics:
         print("physically stable (MuJoCo, incremental): " + ", ".join(
             f"{c['dataset']} {100 * c['physics']['stable_fraction']:.1f}%" for c in cells))

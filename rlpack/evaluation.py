@@ -51,6 +51,7 @@ __all__ = [
     "Dataset",
     "EvaluationResult",
     "evaluate",
+    "paired_difference",
     "load_dataset",
     "read_jsonl",
     "replay_episode",
@@ -247,6 +248,33 @@ def evaluate(policy, dataset: Dataset, *, bin_size: Sequence[int] = (10, 10, 10)
                                 packed_items, utilization)
     return EvaluationResult(config, torch.tensor(dataset.indices), packed_items, utilization,
                             episodes, wall, oracle=bool(getattr(module, "oracle", False)))
+
+
+def paired_difference(a: EvaluationResult, b: EvaluationResult) -> dict[str, float]:
+    """``a`` minus ``b`` on the same sequences: mean utilisation gap, its standard error, wins.
+
+    Both policies met the same items, so the per-sequence difference removes the
+    sequences' own difficulty: its standard error is the one to compare two policies by.
+
+    Raises:
+        ValueError: the two results are not on the same sequences.
+
+    Examples:
+        >>> d = load_dataset("cut1", num=4)
+        >>> gap = paired_difference(evaluate("best", d), evaluate("first-fit", d))
+        >>> sorted(gap)
+        ['losses', 'mean', 'sequences', 'stderr', 'ties', 'wins']
+    """
+    same = (a.config.get("data"), a.config.get("seed")) == (b.config.get("data"), b.config.get("seed"))
+    if not same or not torch.equal(a.sequence_index, b.sequence_index):
+        raise ValueError(f"paired_difference needs results on the same sequences, got "
+                         f"{a.config.get('data')} {a.sequence_index.tolist()[:3]}... and "
+                         f"{b.config.get('data')} {b.sequence_index.tolist()[:3]}...")
+    diff = a.utilization.double() - b.utilization.double()
+    n = len(diff)
+    return {"mean": float(diff.mean()), "stderr": float(diff.std() / math.sqrt(n)) if n > 1 else 0.0,
+            "wins": int((diff > 0).sum()), "ties": int((diff == 0).sum()),
+            "losses": int((diff < 0).sum()), "sequences": n}
 
 
 def _policy_name(policy) -> str:

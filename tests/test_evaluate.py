@@ -14,6 +14,7 @@ from rlpack.evaluation import (
     Dataset,
     evaluate,
     load_dataset,
+    paired_difference,
     read_jsonl,
     replay_episode,
     write_jsonl,
@@ -137,6 +138,30 @@ def test_recipe_writes_results_plans_and_png(tmp_path, capsys):
     assert len(read_jsonl(out / "placements.jsonl")) == 6
     png = out / "cut2_1.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_paired_difference_counts_per_sequence():
+    data = load_dataset("cut1", first=1, num=6, seed=4)
+    a, b = evaluate("best", data), evaluate("first-fit", data)
+    gap = paired_difference(a, b)
+    diff = a.utilization.double() - b.utilization.double()
+    assert gap["mean"] == pytest.approx(float(diff.mean()))
+    assert gap["stderr"] == pytest.approx(float(diff.std() / 6 ** 0.5))
+    assert gap["wins"] + gap["ties"] + gap["losses"] == gap["sequences"] == 6
+    same = paired_difference(a, a)
+    assert same["mean"] == 0 and same["ties"] == 6
+    with pytest.raises(ValueError, match="same sequences"):
+        paired_difference(a, evaluate("best", load_dataset("cut1", first=1, num=6, seed=5)))
+
+
+def test_recipe_against_prints_the_paired_difference(tmp_path, capsys):
+    main = recipe("evaluate.py")["main"]
+    summary = main(["--policy", "first-fit", "--data", "cut1", "--num", "4", "--buffer-size", "1",
+                    "--against", "best", "--out", str(tmp_path / "run"), "--render", "0",
+                    "--no-progress"])
+    against = summary["cells"][0]["against"]
+    assert against["policy"] == "best" and against["difference"]["sequences"] == 4
+    assert "minus best" in capsys.readouterr().out
 
 
 # ------------------------------------------------------------------- results
