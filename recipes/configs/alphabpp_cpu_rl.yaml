@@ -5,10 +5,13 @@
 #    net stops at ~77% agreement and ~2.5 points below its teacher (alphabpp_cpu_warm.yaml);
 # 2. reinforcement (rl_*): self-critical policy gradient, each update on 32 training
 #    sequences played once greedily (the baseline, as the paper's greedy run) and 4 times
-#    sampled (rlpack/algorithms/self_critical.py); ~5 s an update here;
+#    sampled (rlpack/algorithms/self_critical.py); ~5.5 s an update here. In the 75-minute
+#    run (806 updates) the held-out score rose from 72.2% (supervised start) to ~73%
+#    (mean of the last 5 evaluations 73.2%, best 73.8%; docs/results/alphabpp_cut1_rl.png);
 # 3. then the paper's search loop (below, as alphabpp_cpu_warm.yaml) for what iterations
-#    are left: with 64x6 nets ~6x slower than 32x4, and the study of the supervised net
-#    showed no gain from the non-oracle search at 24 simulations (docs/studies/).
+#    are left (none in 75 minutes). With the 64x6 supervised net as prior the non-oracle
+#    search at 24 simulations gains 0.8-1.6 points (docs/studies/search_cut1_sl64.json).
+# Result: 70.1% on Zhao's CUT-1 (network_best.pt; the best heuristic: 69.5%).
 # The run of docs/results/alphabpp.json, in two commands (the first is stage 1 alone):
 #   python recipes/train.py --algo alphabpp --config recipes/configs/alphabpp_cpu_rl.yaml \
 #       --rl-iterations 0 --iterations 1 --updates-per-iteration 0 --run-dir runs/alphabpp_cut1_sl64
