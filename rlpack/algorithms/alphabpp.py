@@ -88,13 +88,15 @@ from rlpack.policies import HEURISTICS, make_policy
 from rlpack.training import CommonConfig
 from rlpack.transforms import SymmetryExpand
 
-from .common import make_env, make_eval_set
+from .common import env_settings, make_env, make_eval_set
 from .imitation import fit_policy, teacher_steps
 from .self_critical import paired_episodes, self_critical_loss
 
 __all__ = ["AlphaBPP", "AlphaBPPConfig", "EpisodeAssembler", "NetworkModule", "SearchPolicy"]
 
 KEEP_CHOICES = ("all", "not_worse", "better")
+RL_SEED_OFFSET = 7919  # the RL stage's sequences and sampling: seed + this (training streams only;
+#                        with workers >= 2, worker 1's env stream starts from the same seed)
 DTYPES = {"float32": None, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
@@ -539,7 +541,7 @@ class AlphaBPP(NetworkAlgorithm):
         self._checkpoint_due = False
         self.rl_done = 0
         self.rl_optimizer = torch.optim.Adam(self.net.policy_parameters(), lr=cfg.rl_lr)
-        self.rl_generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed + 7919)
+        self.rl_generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed + RL_SEED_OFFSET)
 
     # ------------------------------------------------------------------ building
     def _make_replay(self) -> TensorDictPrioritizedReplayBuffer:
@@ -624,12 +626,12 @@ class AlphaBPP(NetworkAlgorithm):
         """One self-critical policy-gradient update (:mod:`.self_critical`), no search.
 
         Its sequences are training sequences ``rl_done * rl_sequences ...`` of the
-        generator at seed ``seed + 7919`` (or of the training file, cyclically).
+        generator at seed ``seed + RL_SEED_OFFSET`` (or of the training file, cyclically).
         """
         cfg = self.cfg
         t0 = time.perf_counter()
         batch, metrics = paired_episodes(self.net, self._rl_sequences(), cfg.rl_samples,
-                                         self._env_kwargs(), self.rl_generator)
+                                         env_settings(cfg), self.rl_generator)
         loss = self_critical_loss(self.net, batch, cfg.rl_sequences * cfg.rl_samples)
         self.rl_optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -646,16 +648,11 @@ class AlphaBPP(NetworkAlgorithm):
         cfg, n = self.cfg, self.cfg.rl_sequences
         first = self.rl_done * n
         if cfg.data in GENERATORS:
-            return make_sequences(cfg.data, n, first=first, seed=cfg.seed + 7919,
+            return make_sequences(cfg.data, n, first=first, seed=cfg.seed + RL_SEED_OFFSET,
                                   bin_size=cfg.bin_size, size_range=cfg.size_range,
                                   length=cfg.sequence_length)
         pool = self.env.source.data  # [S, T, 3], zero rows pad
         return [pool[(first + i) % len(pool)] for i in range(n)]
-
-    def _env_kwargs(self) -> dict[str, Any]:
-        cfg = self.cfg
-        return dict(bin_size=cfg.bin_size, buffer_size=cfg.buffer_size, rotations=cfg.rotations,
-                    lookahead=cfg.lookahead, rules=cfg.rules, device=cfg.device)
 
     def iteration(self, index: int) -> dict[str, float]:
         """Collect ``num_envs * steps_per_iteration`` searched steps, store, update

@@ -51,7 +51,7 @@ from rlpack.models import (EnvShape, NetConfig, NetworkPolicy, PackingNet, make_
 from rlpack.training import CommonConfig
 from rlpack.training.loop import Algorithm
 
-__all__ = ["ActorCriticAlgorithm", "EpisodeWindow", "ModelFreeConfig", "make_env", "make_eval_set",
+__all__ = ["ActorCriticAlgorithm", "EpisodeWindow", "ModelFreeConfig", "env_settings", "make_env", "make_eval_set",
            "make_network"]
 
 
@@ -100,6 +100,13 @@ def _sequence_file(data: str) -> pathlib.Path:
     return path
 
 
+def env_settings(cfg: ModelFreeConfig) -> dict[str, Any]:
+    """The :class:`~rlpack.envs.PackingEnv` settings of ``cfg`` besides rows, seed and items:
+    bin, b, k, lookahead, rules, device."""
+    return dict(bin_size=cfg.bin_size, buffer_size=cfg.buffer_size, rotations=cfg.rotations,
+                lookahead=cfg.lookahead, rules=cfg.rules, device=cfg.device)
+
+
 def make_env(cfg: ModelFreeConfig, num_envs: int | None = None, seed: int | None = None) -> PackingEnv:
     """The training env of ``cfg``: ``num_envs`` rows on the ``data`` sequences.
 
@@ -116,9 +123,8 @@ def make_env(cfg: ModelFreeConfig, num_envs: int | None = None, seed: int | None
         >>> env.reset()["height_map"].shape
         torch.Size([3, 10, 10])
     """
-    kwargs = dict(batch_size=num_envs or cfg.num_envs, bin_size=cfg.bin_size,
-                  buffer_size=cfg.buffer_size, rotations=cfg.rotations, lookahead=cfg.lookahead,
-                  rules=cfg.rules, seed=cfg.seed if seed is None else seed, device=cfg.device)
+    kwargs = dict(batch_size=num_envs or cfg.num_envs, seed=cfg.seed if seed is None else seed,
+                  **env_settings(cfg))
     if cfg.data in GENERATORS:
         return PackingEnv(generator=cfg.data, size_range=cfg.size_range,
                           sequence_length=cfg.sequence_length, **kwargs)

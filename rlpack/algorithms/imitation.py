@@ -35,7 +35,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
 from rlpack.envs import PackingEnv
-from rlpack.models import PackingNet, masked_logits
+from rlpack.models import PackingNet, masked_logits, observation_keys
 
 __all__ = ["fit_policy", "teacher_steps"]
 
@@ -94,7 +94,7 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
         raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
     if not 0 < lr_decay <= 1:
         raise ValueError(f"lr_decay must be in (0, 1], got {lr_decay}")
-    keys = ["height_map", "buffer"] + (["lookahead"] if net.shape.lookahead else [])
+    keys = observation_keys(net)
     device = net.policy_head.weight.device
     data = data.to(device)
     optimizer = torch.optim.Adam(net.policy_parameters(), lr=lr)
