@@ -51,8 +51,8 @@ from rlpack.models import (EnvShape, NetConfig, NetworkPolicy, PackingNet, make_
 from rlpack.training import CommonConfig
 from rlpack.training.loop import Algorithm
 
-__all__ = ["ActorCriticAlgorithm", "EpisodeWindow", "ModelFreeConfig", "env_settings", "make_env", "make_eval_set",
-           "make_network"]
+__all__ = ["ActorCriticAlgorithm", "EpisodeWindow", "ModelFreeConfig", "env_settings", "make_env",
+           "make_eval_set", "make_network"]
 
 
 @dataclass
