@@ -7,7 +7,7 @@ tree per thread-parallel loop iteration, on the same tree arrays
 give the same trees (the tests check it). It re-implements the env's
 transition (:meth:`rlpack.envs.PackingEnv._step`) and mask for the named
 support rules, and the heuristics listed in :data:`HEURISTIC_IDS` (the same
-ranking as :mod:`rlpack.policies.heuristics`).
+ranking as :mod:`rlpack.heuristics`).
 
 Run with ``NUMBA_DISABLE_JIT=1`` and it is plain (slow) Python, which the tests
 use on tiny configurations.
@@ -34,7 +34,7 @@ except ImportError:  # pragma: no cover - numba is a dependency
 
 #: support rules the kernels know, by the names of :mod:`rlpack.envs.rules`
 RULE_IDS = COMPILED_RULES
-#: rollout / prior heuristics the kernels know (names as :func:`rlpack.policies.make_policy`)
+#: rollout / prior heuristics the kernels know (names as :data:`rlpack.heuristics.HEURISTICS`)
 HEURISTIC_IDS = {"first-fit": 0, "heightmap-min": 1}
 
 

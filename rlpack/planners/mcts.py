@@ -86,7 +86,7 @@ class MCTS(TensorDictModuleBase):
             the search models; rows of any TensorDict of that configuration can be searched.
         simulations: simulations per decision ``S``.
         rollout_policy: a heuristic name (``"first-fit"``, ... see
-            :func:`rlpack.policies.make_policy`), a policy module writing ``action``, or
+            :data:`rlpack.heuristics.HEURISTICS`), a policy module writing ``action``, or
             ``"prior"`` (actions sampled from ``prior_net``, the paper's default).
         rollout_temperature: ``"prior"`` rollouts sample ``softmax(logits / T)``
             (1 = the paper's; 0 = greedy rollouts, only the drawn items vary).

@@ -4,7 +4,7 @@
   own pure ``_step`` (a done row is a no-op), so simulated and real transitions
   are the same code.
 * Rollout policies are TorchRL modules writing ``action``: a heuristic by name
-  (:func:`rlpack.policies.make_policy`), any policy module, or a network writing
+  (:data:`rlpack.heuristics.HEURISTICS`), any policy module, or a network writing
   ``logits`` wrapped by :class:`LogitsPolicy` (sampled, or argmax for the baseline).
 * :func:`rollout` plays a batch of states to the end and returns the final packed
   volumes; :func:`value_scores` asks a value network instead.
@@ -28,6 +28,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
+
+from rlpack.heuristics import HEURISTICS
 
 #: keys that make up an env state (what :class:`EnvModel` copies and steps)
 STATE_KEYS = ("height_map", "buffer", "action_mask", "packed_items", "packed_volume",
@@ -130,7 +132,10 @@ def masked_logits(net: TensorDictModuleBase, td: TensorDictBase, logits_key: str
 
 
 def make_rollout_policy(spec: str | TensorDictModuleBase | Callable, env, **kwargs) -> TensorDictModuleBase:
-    """A policy module from a heuristic name (see :func:`rlpack.policies.make_policy`) or a module.
+    """A policy module from a heuristic name (a key of :data:`rlpack.heuristics.HEURISTICS`) or a module.
+
+    Raises:
+        ValueError: an unknown heuristic name (the message lists the known ones).
 
     Examples:
         >>> from rlpack.envs import PackingEnv
@@ -138,9 +143,10 @@ def make_rollout_policy(spec: str | TensorDictModuleBase | Callable, env, **kwar
         'FirstFit'
     """
     if isinstance(spec, str):
-        from rlpack.policies import make_policy
-
-        return make_policy(spec, env, **kwargs)
+        if spec not in HEURISTICS:
+            raise ValueError(f"unknown policy {spec!r} for rollouts; "
+                             f"known heuristics: {sorted(HEURISTICS)}")
+        return HEURISTICS[spec].from_env(env, **kwargs)
     if callable(spec):
         return spec
     raise TypeError(f"rollout policy must be a heuristic name or a policy module, got {type(spec)!r}")

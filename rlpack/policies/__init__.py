@@ -6,6 +6,10 @@ checkpoint (``checkpoint=PATH``, greedy by default); ``"mcts"`` builds
 :func:`rlpack.planners.make_mcts` (``simulations``, ``rollout_policy``, ``oracle``,
 ``checkpoint``, ...). Add your own with :func:`register_policy`.
 
+This module is the one home of the name registry. The heuristics it lists live in
+:mod:`rlpack.heuristics`, which the planner's rollouts import directly, so the
+planners never import this package (no import circle).
+
 Examples:
     >>> from rlpack.envs import PackingEnv
     >>> env = PackingEnv(batch_size=2, buffer_size=3, generator="cut2", seed=0)
@@ -18,7 +22,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from rlpack.policies.heuristics import (
+from rlpack.heuristics import (
     HEURISTICS,
     BestScore,
     BoundaryRule,

@@ -1,0 +1,160 @@
+"""``best``: this project's own two-stage weighted score with a one-step lookahead."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+
+from rlpack.envs import core
+from rlpack.envs.rules import SupportRule
+from rlpack.heuristics.base import Heuristic
+from rlpack.heuristics.features import PlacementFeatures
+from rlpack.heuristics.lookahead import capacity, lowest_stable_rest
+
+__all__ = ["BestScore"]
+
+
+class BestScore(Heuristic):
+    """``best``: this project's two-stage score: a weighted greedy score, then a one-step lookahead.
+
+    Stage 1 scores every feasible (item, orientation, position), lower is better:
+
+        ``z * z/H + gap * gap/(W*L) - contact * contact/surface - volume * volume/max_volume
+        - flush * flush/perimeter``
+
+    (weight names in :attr:`default_weights`) where ``z`` is the rest height, ``gap``
+    the empty space trapped under the item, ``contact`` the area touching the floor,
+    walls and boxes (as in :class:`BoundaryRule`), ``surface`` the item's surface area,
+    ``max_volume`` the largest buffered item (so with a buffer larger items are
+    preferred) and ``flush`` the neighbouring cells level with the item's top.
+
+    Stage 2 takes the ``top_k`` best of stage 1, builds the height map each would leave,
+    and adds
+
+        ``- capacity * capacity + wells * wells/(W*L) - buffer_fit * buffer_fit``
+
+    where ``capacity`` is the fraction of the item types of ``size_range`` that would
+    still have a stable placement (:func:`rlpack.heuristics.lookahead.capacity`),
+    ``wells`` the volume of 1-cell-wide wells (cells lower than both neighbours along x
+    or y: no item is that narrow), and ``buffer_fit`` the fraction of the other
+    buffered items that would still fit. It reads only the height map and the buffer;
+    the size range is the data's known item range. Ties go to the lower flat index.
+    The default weights were tuned on generated sequences, not on the test files.
+
+    Args:
+        weights: overrides of :attr:`default_weights` (unknown names are an error).
+        top_k: candidates kept for stage 2.
+        size_range: ``(min, max)`` item side the capacity counts.
+    """
+
+    name = "best"
+    default_weights = {"z": 1.0, "gap": 1.0, "contact": 1.0, "volume": 0.5, "flush": 0.5,
+                       "capacity": 5.0, "wells": 1.0, "buffer_fit": 5.0}
+
+    def __init__(self, bin_size: Sequence[int] = (10, 10, 10), rotations: int = 0,
+                 backend: str = "auto", rules: str | SupportRule = "paper",
+                 weights: dict[str, float] | None = None, top_k: int = 16,
+                 size_range: Sequence[int] = (2, 5)):
+        super().__init__(bin_size, rotations, backend, rules)
+        unknown = set(weights or {}) - set(self.default_weights)
+        if unknown:
+            raise ValueError(f"unknown weights {sorted(unknown)}; known: {sorted(self.default_weights)}")
+        self.weights = {**self.default_weights, **{k: float(v) for k, v in (weights or {}).items()}}
+        if int(top_k) < 1:
+            raise ValueError(f"top_k must be >= 1, got {top_k!r}")
+        self.top_k = int(top_k)
+        self.size_range = (int(size_range[0]), int(size_range[1]))
+
+    def keys(self, f: PlacementFeatures) -> list[Tensor]:
+        """Stage 1 only (the greedy score), with deepest-bottom-left tie-breaks."""
+        return [self.greedy_score(f), f.z, f.x, f.y]
+
+    def greedy_score(self, f: PlacementFeatures) -> Tensor:
+        """The stage-1 score of every candidate, ``[N, M, W, L]`` float64."""
+        wt = self.weights
+        W, L, H = self.bin_size
+        w, l, h = f.w, f.l, f.h
+        score = wt["z"] * f.z / H
+        if wt["gap"]:
+            score = score + wt["gap"] * f.gap / (W * L)
+        if wt["contact"]:
+            surface = (2 * (w * l + w * h + l * h)).clamp(min=1)
+            score = score - wt["contact"] * f.contact / surface
+        if wt["volume"]:
+            score = score - wt["volume"] * f.volume / f.volume.amax(dim=1, keepdim=True).clamp(min=1)
+        if wt["flush"]:
+            score = score - wt["flush"] * f.flush / (2 * (w + l)).clamp(min=1)
+        return score.double()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        hm = tensordict.get("height_map")
+        mask = tensordict.get("action_mask")
+        N, W, L = hm.shape
+        H = self.bin_size[2]
+        wt = self.weights
+        f = self._features(tensordict)
+        score = torch.broadcast_to(self.greedy_score(f), (N, f.sizes.shape[1], W, L)).flatten(1)
+        # a tiny index term makes equal scores distinct, so the top-k set is deterministic
+        score = score + 1e-9 * torch.arange(score.shape[1], device=score.device) / score.shape[1]
+        score = score.masked_fill(~mask, float("inf"))
+        K = min(self.top_k, score.shape[1])
+        best = score.topk(K, dim=1, largest=False)  # sorted, ascending
+        candidates, value = best.indices, best.values
+        if K > 1 and (wt["capacity"] or wt["wells"] or wt["buffer_fit"]):
+            after, slot = self._after(hm, f, candidates)  # [N * K, W, L], [N, K]
+            if wt["capacity"]:
+                cap = capacity(after, H, self.rules, self.size_range, self.rotations, self.backend)
+                value = value - wt["capacity"] * cap.view(N, K).double()
+            if wt["wells"]:
+                value = value + wt["wells"] * _well_volume(after, H).view(N, K) / (W * L)
+            if wt["buffer_fit"] and tensordict.get("buffer").shape[1] > 1:
+                fit = self._buffer_fit(after, tensordict.get("buffer"), slot)
+                value = value - wt["buffer_fit"] * fit
+        pick = value.argmin(dim=1, keepdim=True)
+        tensordict.set("action", candidates.gather(1, pick).squeeze(1))
+        return tensordict
+
+    def _after(self, hm: Tensor, f: PlacementFeatures, actions: Tensor) -> tuple[Tensor, Tensor]:
+        """Height maps after each of the ``[N, K]`` flat actions (``[N * K, W, L]``), and their slots."""
+        N, W, L = hm.shape
+        K = actions.shape[1]
+        slot, o, x, y = core.decode_action(actions, bin_size=self.bin_size, rotations=self.rotations)
+        m = slot * f.num_orientations + o
+        size = f.sizes.gather(1, m[..., None].expand(-1, -1, 3))
+        maps = hm[:, None].expand(N, K, W, L).reshape(N * K, W, L)
+        after, _ = core.place(maps, size.reshape(-1, 3), x.reshape(-1), y.reshape(-1))
+        return after, slot
+
+    def _buffer_fit(self, after: Tensor, buffer: Tensor, slot: Tensor) -> Tensor:
+        """``[N, K]``: fraction of the other buffered items that still fit after each candidate."""
+        N, K = slot.shape
+        H = self.bin_size[2]
+        oriented = core.orient(buffer.long(), self.rotations)  # [N, b, k+1, 3]
+        footprints, which = torch.unique(oriented[..., :2].reshape(-1, 2), dim=0, return_inverse=True)
+        rest = lowest_stable_rest(after, footprints, H, self.rules, self.backend).view(N, K, -1)
+        which = which.view(N, 1, *oriented.shape[1:3]).expand(N, K, -1, -1)  # [N, K, b, k+1]
+        room = H - rest.gather(2, which.flatten(2)).view(which.shape)
+        fits = (room >= oriented[:, None, ..., 2]).any(-1)  # [N, K, b]
+        b = buffer.shape[1]
+        other = buffer.ne(0).any(-1)[:, None, :] & (torch.arange(b, device=slot.device) != slot[..., None])
+        count = other.sum(-1).clamp(min=1)
+        return ((fits & other).sum(-1) / count).double()
+
+
+def _well_volume(height_maps: Tensor, height: int) -> Tensor:
+    """Volume of 1-cell-wide wells: per cell, how far it sits below both x (or y) neighbours.
+
+    Walls count as the bin height. ``[B, W, L] -> [B]`` int64.
+
+    Examples:
+        >>> _well_volume(torch.tensor([[[3, 0, 3], [3, 3, 3], [3, 3, 3]]]), 3).tolist()
+        [3]
+    """
+    padded = torch.nn.functional.pad(height_maps.long(), (1, 1, 1, 1), value=int(height))
+    cell = padded[:, 1:-1, 1:-1]
+    along_x = (torch.minimum(padded[:, :-2, 1:-1], padded[:, 2:, 1:-1]) - cell).clamp(min=0)
+    along_y = (torch.minimum(padded[:, 1:-1, :-2], padded[:, 1:-1, 2:]) - cell).clamp(min=0)
+    return torch.maximum(along_x, along_y).flatten(1).sum(1)
