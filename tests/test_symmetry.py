@@ -32,7 +32,8 @@ from rlpack.transforms import (
     orientation_table,
     transformed_bin_size,
 )
-from rlpack.transforms import symmetry as sym
+from rlpack.transforms import gathers as sym
+from rlpack.transforms import group, symmetry
 
 ORIENT = {
     0: [(0, 1, 2)],
@@ -519,7 +520,7 @@ def test_docstring_examples():
     from rlpack.bench import symmetry as bench
     from rlpack.transforms import replay
 
-    for module in (sym, replay, bench):
+    for module in (symmetry, group, sym, replay, bench):
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.failed == 0, module.__name__
 

@@ -6,15 +6,12 @@ Example:
     0
 """
 
-from .replay import RandomSymmetry, SymmetryExpand
-from .symmetry import (
+from .group import (
     ELEMENT_NAMES,
     INVERSE_TABLE,
     MULTIPLICATION_TABLE,
     NUM_ELEMENTS,
-    SymmetryKeys,
     allowed_elements,
-    apply_symmetry,
     compose,
     inverse,
     linear_part,
@@ -23,6 +20,8 @@ from .symmetry import (
     swaps_axes,
     transformed_bin_size,
 )
+from .replay import RandomSymmetry, SymmetryExpand
+from .symmetry import SymmetryKeys, apply_symmetry
 
 __all__ = [
     "ELEMENT_NAMES",

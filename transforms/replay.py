@@ -42,14 +42,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.transforms import Transform
 
-from .symmetry import (
-    DEFAULT_KEYS,
-    NUM_ELEMENTS,
-    SymmetryKeys,
-    allowed_elements,
-    apply_symmetry,
-    swaps_axes,
-)
+from .group import NUM_ELEMENTS, allowed_elements, swaps_axes
+from .symmetry import DEFAULT_KEYS, SymmetryKeys, apply_symmetry
 
 __all__ = ["SymmetryExpand", "RandomSymmetry"]
 
