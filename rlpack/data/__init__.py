@@ -8,6 +8,8 @@ An item is ``[w, l, h]``, its size along x, y, z in grid cells. A sequence is a
   ``index`` is a pure function of ``(seed, index)``.
 * :mod:`rlpack.data.io`: load the Zhao et al. (2021) ``.pt`` test sets and JSON files,
   save JSON, pad and validate.
+* :mod:`rlpack.data.boxes`: your own boxes in cm: read a CSV / JSON, put them on the
+  grid, write a plan back in cm.
 
 JSON sequence-file format:
     A UTF-8 JSON list of sequences; each sequence is a list of items and each item a
@@ -19,8 +21,10 @@ JSON sequence-file format:
         [[3,3,3]]
         ]
 
-    No sentinel is written. On reading, trailing items that are all zero or equal to
-    the bin size (the Zhao end marker, ``[10, 10, 10]`` by default) are stripped.
+    No sentinel is written. On reading, trailing all-zero items (padding) are dropped;
+    a trailing item equal to the bin size (Zhao's end marker, ``[10, 10, 10]`` by
+    default) is stripped only from Zhao's own files (``.pt``, or JSON copies named
+    ``cut_1`` / ``cut_2`` / ``rs``: :func:`is_zhao_file`); elsewhere it is an item.
 
 Example:
     >>> from rlpack.data import make_sequences, pad_sequences, validate_sequences
@@ -30,6 +34,7 @@ Example:
     torch.Size([4, 125, 3])
 """
 
+from rlpack.data.boxes import Grid, plan_in_cm, read_boxes, to_grid
 from rlpack.data.generators import (
     GENERATORS,
     cut_bin,
@@ -41,6 +46,7 @@ from rlpack.data.generators import (
 )
 from rlpack.data.io import (
     ZHAO_FILES,
+    is_zhao_file,
     load_sequences,
     pad_sequences,
     save_sequences,
@@ -50,16 +56,21 @@ from rlpack.data.io import (
 
 __all__ = [
     "GENERATORS",
+    "Grid",
     "ZHAO_FILES",
     "cut_bin",
     "generate_cut1",
     "generate_cut2",
     "generate_rs",
+    "is_zhao_file",
     "load_sequences",
     "make_sequences",
     "max_sequence_length",
     "pad_sequences",
+    "plan_in_cm",
+    "read_boxes",
     "save_sequences",
+    "to_grid",
     "validate_sequences",
     "zhao_path",
 ]
