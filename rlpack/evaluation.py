@@ -43,7 +43,7 @@ from torch import Tensor
 from torchrl.envs.utils import step_mdp
 
 from rlpack.atomic import write_text
-from rlpack.data import GENERATORS, load_sequences, make_sequences, pad_sequences, zhao_path
+from rlpack.data import GENERATORS, find_zhao, load_sequences, make_sequences, pad_sequences
 from rlpack.envs import PackingEnv, core
 from rlpack.envs.rules import get_rule, rule_name
 
@@ -116,7 +116,7 @@ def load_dataset(data: str | PathLike, first: int = 1, num: int = 100, *, seed: 
     if data in GENERATORS:
         seqs = make_sequences(data, num, first=first, seed=seed, bin_size=bin_size)
         return Dataset(data, list(range(first, first + num)), seqs, data, seed)
-    path = zhao_path(data.split(":", 1)[1]) if data.startswith("zhao:") else pathlib.Path(data)
+    path = find_zhao(data.split(":", 1)[1]) if data.startswith("zhao:") else pathlib.Path(data)
     if not path.exists():
         raise FileNotFoundError(
             f"data {data!r}: no such file {path} (give a .pt/.json sequence file, "

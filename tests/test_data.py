@@ -210,13 +210,37 @@ def test_save_load_roundtrip(tmp_path):
 
 
 def test_sentinel_stripping(tmp_path):
-    path = tmp_path / "s.json"
-    path.write_text(json.dumps([[[2, 2, 2], [10, 10, 10], [0, 0, 0]], [[3, 3, 3], [20, 20, 10]]]))
-    assert [s.tolist() for s in load_sequences(path)] == [[[2, 2, 2]], [[3, 3, 3], [20, 20, 10]]]
-    assert [s.tolist() for s in load_sequences(path, bin_size=(20, 20, 10))] == [
+    """Zero rows are padding everywhere; a bin-sized last item is an end marker only in Zhao's files."""
+    rows = [[[2, 2, 2], [10, 10, 10], [0, 0, 0]], [[3, 3, 3], [20, 20, 10]]]
+    mine = tmp_path / "s.json"
+    mine.write_text(json.dumps(rows))
+    assert [s.tolist() for s in load_sequences(mine)] == [[[2, 2, 2], [10, 10, 10]], [[3, 3, 3], [20, 20, 10]]]
+    assert [s.tolist() for s in load_sequences(mine, end_marker=True)] == [[[2, 2, 2]], [[3, 3, 3], [20, 20, 10]]]
+    zhao_copy = tmp_path / "cut_2.json"  # Zhao's test set as JSON: its documented end marker goes
+    zhao_copy.write_text(json.dumps(rows))
+    assert [s.tolist() for s in load_sequences(zhao_copy)] == [[[2, 2, 2]], [[3, 3, 3], [20, 20, 10]]]
+    assert [s.tolist() for s in load_sequences(zhao_copy, bin_size=(20, 20, 10))] == [
         [[2, 2, 2], [10, 10, 10]],
         [[3, 3, 3]],
     ]
+    assert [s.tolist() for s in load_sequences(zhao_copy, end_marker=False)][0] == [[2, 2, 2], [10, 10, 10]]
+
+
+def test_user_json_keeps_a_bin_sized_last_item(tmp_path):
+    path = tmp_path / "mine.json"
+    save_sequences(path, [[[2, 2, 2], [10, 10, 10]]])
+    assert load_sequences(path, bin_size=(10, 10, 10))[0].tolist() == [[2, 2, 2], [10, 10, 10]]
+
+
+def test_missing_zhao_files_name_the_environment_variable(tmp_path, monkeypatch):
+    from rlpack.data import find_zhao
+    from rlpack.evaluation import load_dataset
+
+    monkeypatch.setenv("RLPACK_ZHAO_DIR", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match="RLPACK_ZHAO_DIR"):
+        find_zhao("cut1")
+    with pytest.raises(FileNotFoundError, match="RLPACK_ZHAO_DIR"):
+        load_dataset("zhao:cut2")
 
 
 def test_load_errors(tmp_path):

@@ -43,7 +43,7 @@ from torch import Tensor
 from torchrl.collectors import Collector
 from torchrl.objectives.value import GAE
 
-from rlpack.data import GENERATORS, make_sequences, zhao_path
+from rlpack.data import GENERATORS, find_zhao, make_sequences
 from rlpack.envs import PackingEnv
 from rlpack.evaluation import Dataset, evaluate, load_dataset
 from rlpack.models import (EnvShape, NetConfig, NetworkPolicy, PackingNet, make_actor_critic,
@@ -93,7 +93,7 @@ class ModelFreeConfig(CommonConfig):
 
 # ------------------------------------------------------------------------------ building
 def _sequence_file(data: str) -> pathlib.Path:
-    path = zhao_path(data.split(":", 1)[1]) if data.startswith("zhao:") else pathlib.Path(data)
+    path = find_zhao(data.split(":", 1)[1]) if data.startswith("zhao:") else pathlib.Path(data)
     if not path.is_file():
         raise FileNotFoundError(f"data {data!r}: no such file {path} (give a generator name "
                                 f"{sorted(GENERATORS)}, 'zhao:cut1|cut2|rs' or a sequence file)")

@@ -46,6 +46,7 @@ from rlpack.data.generators import (
 )
 from rlpack.data.io import (
     ZHAO_FILES,
+    find_zhao,
     is_zhao_file,
     load_sequences,
     pad_sequences,
@@ -59,6 +60,7 @@ __all__ = [
     "Grid",
     "ZHAO_FILES",
     "cut_bin",
+    "find_zhao",
     "generate_cut1",
     "generate_cut2",
     "generate_rs",

@@ -25,6 +25,8 @@ from rlpack.atomic import write_text
 
 __all__ = [
     "ZHAO_FILES",
+    "find_zhao",
+    "is_zhao_file",
     "load_sequences",
     "pad_sequences",
     "save_sequences",
@@ -66,6 +68,27 @@ def zhao_path(name: str, root: PathLike | None = None) -> pathlib.Path:
         repo_root = pathlib.Path(__file__).resolve().parents[2]
         root = repo_root.parent / "shared" / "datasets" / "zhao2021"
     return pathlib.Path(root) / ZHAO_FILES[name]
+
+
+def find_zhao(name: str, root: PathLike | None = None) -> pathlib.Path:
+    """:func:`zhao_path`, checked to exist.
+
+    Raises:
+        FileNotFoundError: naming the path looked at and ``RLPACK_ZHAO_DIR``, the
+            environment variable that points at the folder from any checkout.
+
+    Example:
+        >>> find_zhao("cut1", "/nonexistent")
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: Zhao test set 'cut1' not found at /nonexistent/cut_1.pt; set RLPACK_ZHAO_DIR to the folder holding cut_1.pt, cut_2.pt and rs.pt
+    """
+    path = zhao_path(name, root)
+    if not path.is_file():
+        files = ", ".join(list(ZHAO_FILES.values())[:-1]) + f" and {list(ZHAO_FILES.values())[-1]}"
+        raise FileNotFoundError(f"Zhao test set {name!r} not found at {path}; set RLPACK_ZHAO_DIR "
+                                f"to the folder holding {files}")
+    return path
 
 
 # ---------------------------------------------------------------------------- reading
@@ -121,7 +144,7 @@ def _is_int(x: object) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _to_sequences(obj: object, path: pathlib.Path, sentinel: tuple[int, ...]) -> list[torch.Tensor]:
+def _to_sequences(obj: object, path: pathlib.Path, sentinel: tuple[int, ...] | None) -> list[torch.Tensor]:
     if not isinstance(obj, list):
         raise ValueError(f"{path}: expected a list of sequences, got {type(obj).__name__}")
     sequences = []
@@ -132,23 +155,42 @@ def _to_sequences(obj: object, path: pathlib.Path, sentinel: tuple[int, ...]) ->
             if not (isinstance(item, list) and len(item) == 3 and all(_is_int(v) for v in item)):
                 raise ValueError(f"{path}: sequence {s} item {i} is {item!r}, expected [w, l, h] ints")
         end = len(seq)
-        while end and (tuple(seq[end - 1]) == sentinel or not any(seq[end - 1])):
+        while end and ((sentinel is not None and tuple(seq[end - 1]) == sentinel) or not any(seq[end - 1])):
             end -= 1
         sequences.append(torch.tensor(seq[:end], dtype=torch.long).reshape(-1, 3))
     return sequences
 
 
-def load_sequences(path: PathLike, *, bin_size: Sequence[int] | None = None) -> list[torch.Tensor]:
+def is_zhao_file(path: PathLike) -> bool:
+    """Whether ``path`` is in Zhao et al.'s format, whose sequences may end with a bin-sized
+    end marker: a ``.pt`` / ``.pth`` file, or a JSON copy named like one of their test sets
+    (``cut_1.json``, ``cut_2.json``, ``rs.json``).
+
+    Example:
+        >>> is_zhao_file("data/cut_2.json"), is_zhao_file("mine.json"), is_zhao_file("x.pt")
+        (True, False, True)
+    """
+    path = pathlib.Path(path)
+    stems = {pathlib.Path(name).stem for name in ZHAO_FILES.values()}
+    return path.suffix.lower() in (".pt", ".pth") or (path.suffix.lower() == ".json" and path.stem in stems)
+
+
+def load_sequences(path: PathLike, *, bin_size: Sequence[int] | None = None,
+                   end_marker: bool | None = None) -> list[torch.Tensor]:
     """Load item sequences from a Zhao ``.pt`` file or a JSON sequence file.
 
-    Trailing items that are all zero or equal to the sentinel (``bin_size`` if given,
-    else ``[10, 10, 10]``) are stripped: they are end markers, not items. If
-    ``bin_size`` is given, the sequences are also checked with
-    :func:`validate_sequences`.
+    Trailing all-zero items are padding and are dropped. Zhao et al.'s files end some
+    sequences with an end marker, an item equal to the bin (``bin_size`` if given, else
+    ``[10, 10, 10]``); it is stripped only from their files (:func:`is_zhao_file`:
+    ``.pt`` files and JSON copies named ``cut_1`` / ``cut_2`` / ``rs``). In any other
+    file a bin-sized last item is an item. If ``bin_size`` is given, the sequences are
+    also checked with :func:`validate_sequences`.
 
     Args:
         path: A ``.pt``/``.pth`` file (nested int lists) or a ``.json`` file.
         bin_size: ``(W, L, H)`` of the bin the sequences are meant for.
+        end_marker: strip trailing bin-sized items (True), never (False), or only for
+            Zhao's files (None, the default).
 
     Returns:
         A list of ``LongTensor[T, 3]``.
@@ -174,6 +216,8 @@ def load_sequences(path: PathLike, *, bin_size: Sequence[int] | None = None) -> 
     else:
         raise ValueError(f"{path}: unknown sequence file format {suffix!r} (expected .pt, .pth or .json)")
     sentinel = tuple(int(d) for d in bin_size) if bin_size is not None else _DEFAULT_SENTINEL
+    if not (is_zhao_file(path) if end_marker is None else end_marker):
+        sentinel = None
     sequences = _to_sequences(obj, path, sentinel)
     if bin_size is not None:
         try:
