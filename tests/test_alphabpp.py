@@ -25,7 +25,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = dict(bin_size=(4, 4, 4), size_range=(1, 2), data="cut1", eval_data="cut1", num_envs=4,
             net_width=8, net_depth=2, simulations=4, steps_per_iteration=2, batch_size=32,
             min_replay=32, updates_per_iteration=4, replay_size=4096, eval_num=4,
-            eval_every=0, wandb="disabled", progress=False)
+            eval_every=0, wandb="disabled", progress=False,
+            precision="float32")  # machine-independent numbers; the fast path has its own tests
 
 
 def tiny(**overrides) -> AlphaBPPConfig:

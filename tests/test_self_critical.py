@@ -22,7 +22,8 @@ ENV = {"bin_size": BIN}
 TINY = dict(bin_size=BIN, size_range=(1, 2), data="cut1", eval_data="cut1", num_envs=2,
             net_width=8, net_depth=2, simulations=4, steps_per_iteration=2, batch_size=16,
             min_replay=16, updates_per_iteration=1, replay_size=1024, eval_num=2, eval_every=0,
-            wandb="disabled", progress=False, rl_iterations=2, rl_sequences=3, rl_samples=2)
+            wandb="disabled", progress=False, rl_iterations=2, rl_sequences=3, rl_samples=2,
+            precision="float32")
 
 
 def _net(seed: int = 0):

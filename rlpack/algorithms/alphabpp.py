@@ -80,7 +80,8 @@ from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from rlpack.algorithms.common import NetworkAlgorithm
 from rlpack.data import GENERATORS, make_sequences
 from rlpack.envs import PackingEnv
-from rlpack.models import EnvShape, NetConfig, PackingNet, load_network, observation_keys
+from rlpack.models import (PRECISIONS, EnvShape, NetConfig, PackingNet, load_network, observation_keys,
+                           resolve_precision)
 from rlpack.objectives import AlphaBPPLoss
 from rlpack.planners import MCTS, ItemModel
 from rlpack.planners.rollout import rollout
@@ -109,6 +110,8 @@ class AlphaBPPConfig(CommonConfig):
     sequence_length: int = 100  # items per RS sequence
     eval_seed: int = 1_000_003  # generator seed of the held-out set (never the training seed)
     threads: int = 1  # torch intra-op threads; 0 = torch's default (1 is fastest on a busy CPU)
+    precision: str = "auto"  # the nets' forward passes: auto (bfloat16 autocast + channels-last
+    #                          where the device is fast at it, else float32) | float32 | bfloat16
     flush_denormal: bool = True  # CPU: treat subnormal floats as 0 (see AlphaBPP)
     # data generation: the search
     simulations: int = 100  # per decision (paper: 100)
@@ -173,6 +176,7 @@ class AlphaBPPConfig(CommonConfig):
             ("rollout_temperature", ">= 0", self.rollout_temperature >= 0),
             ("item_model", "in ('uniform', 'training')", self.item_model in ("uniform", "training")),
             ("search_dtype", f"in {tuple(DTYPES)}", self.search_dtype in DTYPES),
+            ("precision", f"in {PRECISIONS}", self.precision in PRECISIONS),
             ("keep_episodes", f"in {KEEP_CHOICES}", self.keep_episodes in KEEP_CHOICES),
             ("z_scale", "> 0", self.z_scale > 0),
             ("replay_size", ">= batch_size", self.replay_size >= self.batch_size),
@@ -447,7 +451,8 @@ def make_network(env: PackingEnv, cfg: AlphaBPPConfig) -> PackingNet:
         NetConfig(width=8, depth=2, shared_trunk=False, value_tanh=True)
     """
     config = NetConfig(width=cfg.net_width, depth=cfg.net_depth, shared_trunk=False, value_tanh=True)
-    return PackingNet(EnvShape.from_env(env), config).to(cfg.device)
+    net = PackingNet(EnvShape.from_env(env), config).to(cfg.device)
+    return net.set_precision(resolve_precision(cfg.precision, cfg.device))
 
 
 def make_item_model(env: PackingEnv, cfg: AlphaBPPConfig) -> ItemModel | None:

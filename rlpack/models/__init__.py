@@ -16,6 +16,7 @@ from .cnn import PRESETS, EnvShape, NetConfig, PackingNet, conv_trunk, from_env,
 from .features import num_channels, observation_planes
 from .modules import (NetworkPolicy, make_actor_critic, make_policy_value, masked_distribution,
                       masked_logits, observation_keys)
+from .precision import PRECISIONS, bf16_is_fast, resolve_precision
 
 __all__ = [
     "CheckpointError",
@@ -23,7 +24,9 @@ __all__ = [
     "NetConfig",
     "NetworkPolicy",
     "PRESETS",
+    "PRECISIONS",
     "PackingNet",
+    "bf16_is_fast",
     "conv_trunk",
     "from_env",
     "load_checkpoint",
@@ -38,5 +41,6 @@ __all__ = [
     "observation_keys",
     "observation_planes",
     "parameter_count",
+    "resolve_precision",
     "save_checkpoint",
 ]

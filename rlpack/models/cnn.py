@@ -25,6 +25,7 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass
 from typing import Any, Iterator, Sequence
@@ -197,6 +198,34 @@ class PackingNet(nn.Module):
             shape.in_channels, width, depth)
         self.policy_head = nn.Conv2d(width, shape.action_channels, 1)
         self.value_head = nn.Linear(width * W * L, 1)
+        self.compute_dtype: torch.dtype | None = None  # set_precision; not saved with the weights
+
+    # ------------------------------------------------------------- precision
+    def set_precision(self, dtype: torch.dtype | None) -> "PackingNet":
+        """Run the forward passes under ``torch.autocast(dtype)`` (None: plain float32).
+
+        With a dtype, the conv weights move to the channels-last layout too (oneDNN's
+        fast path on CPUs with AMX / AVX-512 BF16; see :mod:`rlpack.models.precision`).
+        Parameters keep their dtype (float32: the optimiser's master copy), and so do outputs.
+        A runtime setting: checkpoints hold the weights only.
+
+        Examples:
+            >>> net = PackingNet(EnvShape((4, 4, 4)), "tiny").set_precision(torch.bfloat16)
+            >>> net.policy_logits(torch.zeros(2, 4, 4), torch.ones(2, 1, 3)).dtype
+            torch.float32
+        """
+        self.compute_dtype = dtype
+        fmt = torch.contiguous_format if dtype is None else torch.channels_last
+        for conv in (m for m in self.modules() if isinstance(m, nn.Conv2d)):
+            for p in conv.parameters():
+                if p.dim() == 4:
+                    p.data = p.data.contiguous(memory_format=fmt)
+        return self
+
+    def _autocast(self, x: Tensor) -> contextlib.AbstractContextManager:
+        if self.compute_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(x.device.type, dtype=self.compute_dtype)
 
     # ------------------------------------------------------------ parameters
     def policy_parameters(self) -> Iterator[nn.Parameter]:
@@ -227,7 +256,10 @@ class PackingNet(nn.Module):
         dtype = self.policy_head.weight.dtype
         x = observation_planes(height_map, buffer, lookahead if n else None, height=H, dtype=dtype)
         batch = x.shape[:-3]
-        return x.reshape(-1, *x.shape[-3:]), batch
+        x = x.reshape(-1, *x.shape[-3:])
+        if self.compute_dtype is not None:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return x, batch
 
     def _logits(self, features: Tensor, batch: torch.Size) -> Tensor:
         return self.policy_head(features).flatten(1).reshape(*batch, self.shape.num_actions)
@@ -242,21 +274,24 @@ class PackingNet(nn.Module):
                       lookahead: Tensor | None = None) -> Tensor:
         """Unmasked logits ``[*, b*(k+1)*W*L]`` in the env's flat action layout."""
         x, batch = self.planes(height_map, buffer, lookahead)
-        return self._logits(self.policy_trunk(x), batch)
+        with self._autocast(x):
+            return self._logits(self.policy_trunk(x), batch).to(x.dtype)
 
     def state_value(self, height_map: Tensor, buffer: Tensor,
                     lookahead: Tensor | None = None) -> Tensor:
         """Value ``[*, 1]`` (in [-1, 1] when ``value_tanh``)."""
         x, batch = self.planes(height_map, buffer, lookahead)
-        return self._value((self.value_trunk or self.policy_trunk)(x), batch)
+        with self._autocast(x):
+            return self._value((self.value_trunk or self.policy_trunk)(x), batch).to(x.dtype)
 
     def forward(self, height_map: Tensor, buffer: Tensor,
                 lookahead: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``(logits, value)``; a shared trunk runs once."""
         x, batch = self.planes(height_map, buffer, lookahead)
-        h = self.policy_trunk(x)
-        v = h if self.value_trunk is None else self.value_trunk(x)
-        return self._logits(h, batch), self._value(v, batch)
+        with self._autocast(x):
+            h = self.policy_trunk(x)
+            v = h if self.value_trunk is None else self.value_trunk(x)
+            return self._logits(h, batch).to(x.dtype), self._value(v, batch).to(x.dtype)
 
 
 def from_env(env: Any, config: NetConfig | str = "small", device: str | torch.device | None = None,

@@ -1,0 +1,75 @@
+"""The nine table cells: one settings table, config files that round-trip, committed networks."""
+
+import argparse
+import pathlib
+
+import pytest
+import torch
+
+from rlpack.algorithms.alphabpp import AlphaBPP, AlphaBPPConfig
+from rlpack.algorithms.cells import CELLS, cell_config, render_config
+from rlpack.data import make_sequences
+from rlpack.envs import PackingEnv
+from rlpack.models import NetworkPolicy, load_network
+from rlpack.training import train
+from rlpack.training.config import config_from_args
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_the_nine_cells_of_the_paper():
+    assert sorted(CELLS) == sorted(f"{d}_k{k}_b{b}" for d in ("cut1", "cut2", "rs")
+                                   for k, b in ((0, 1), (1, 1), (0, 3)))
+    for name, cell in CELLS.items():
+        cfg = cell_config(name)
+        assert (cfg["data"], cfg["eval_data"], cfg["rotations"], cfg["buffer_size"]) == (
+            cell.data, cell.data, cell.rotations, cell.buffer_size)
+        assert cfg["rules"] == "paper" and cfg["bin_size"] == [10, 10, 10]
+        assert cfg["pretrain_teacher"] == cell.teacher and not cfg["oracle"]
+    with pytest.raises(ValueError, match="unknown cell 'cut3_k0_b1'"):
+        cell_config("cut3_k0_b1")
+
+
+@pytest.mark.parametrize("name", sorted(CELLS))
+def test_each_cell_config_file_round_trips(name):
+    path = ROOT / "recipes" / "configs" / "cells" / f"{name}.yaml"
+    assert path.read_text() == render_config(name), "regenerate: python -m rlpack.algorithms.cells"
+    cfg = config_from_args(AlphaBPPConfig, argparse.Namespace(config=path))
+    for field, value in cell_config(name).items():
+        got = getattr(cfg, field)
+        assert (list(got) if isinstance(got, tuple) else got) == value, field
+
+
+@pytest.mark.parametrize("name", ["cut2_k1_b1", "rs_k0_b3"])
+def test_a_tiny_cell_runs_all_three_stages(name, tmp_path):
+    tiny = dict(bin_size=(4, 4, 4), size_range=(1, 2), net_width=8, net_depth=2,
+                pretrain_episodes=8, pretrain_epochs=1, rl_iterations=2, rl_sequences=2,
+                rl_samples=2, num_envs=2, simulations=2, min_replay=8, batch_size=8,
+                replay_size=512, updates_per_iteration=1, iterations=4, eval_every=2,
+                eval_num=2, checkpoint_every=2, precision="float32", wandb="disabled",
+                progress=False, run_dir=str(tmp_path / name))
+    cfg = AlphaBPPConfig(**{**cell_config(name), "bin_size": (4, 4, 4), **tiny})
+    algo = AlphaBPP(cfg)
+    train(algo, cfg)
+    assert algo.pretrained and algo.rl_done == 2 and algo.frames > 0
+    net = load_network(tmp_path / name / "network.pt")
+    assert (net.shape.buffer_size, net.shape.rotations) == (cfg.buffer_size, cfg.rotations)
+
+
+@pytest.mark.parametrize("name", sorted(CELLS))
+def test_committed_network_of_each_cell_acts_feasibly(name):
+    cell = CELLS[name]
+    path = ROOT / cell.network_path
+    assert path.exists(), f"{path} missing"
+    assert path.stat().st_size < 2_000_000
+    net = load_network(path)
+    assert (net.shape.bin_size, net.shape.buffer_size, net.shape.rotations) == (
+        (10, 10, 10), cell.buffer_size, cell.rotations)
+    env = PackingEnv(batch_size=3, bin_size=(10, 10, 10), buffer_size=cell.buffer_size,
+                     rotations=cell.rotations, rules="paper",
+                     sequences=make_sequences(cell.data, 3, seed=5))
+    policy = NetworkPolicy(net)
+    td = env.rollout(100, policy, break_when_all_done=True)  # env raises on an infeasible move
+    live = ~td["done"].squeeze(-1)
+    chosen = td["action_mask"].gather(-1, td["action"][..., None]).squeeze(-1)
+    assert bool(chosen[live].all()) and int(td["next", "packed_items"][:, -1].min()) > 0

@@ -1,0 +1,78 @@
+"""The networks' bfloat16 fast path: detection, fallback, and that it computes the same thing."""
+
+import pytest
+import torch
+
+from rlpack.algorithms.alphabpp import AlphaBPPConfig, make_network
+from rlpack.algorithms.common import make_env
+from rlpack.models import EnvShape, PackingNet, bf16_is_fast, precision, resolve_precision
+
+
+def _inputs(n=6, size=(5, 4, 6), b=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    hm = torch.randint(0, size[2], (n, size[0], size[1]), generator=g)
+    buf = torch.randint(1, 4, (n, b, 3), generator=g)
+    return hm, buf
+
+
+def _net(seed=0):
+    torch.manual_seed(seed)
+    return PackingNet(EnvShape((5, 4, 6), buffer_size=2, rotations=1), "tiny")
+
+
+def test_resolve_precision_names_and_errors():
+    assert resolve_precision("float32") is None
+    assert resolve_precision("bfloat16") is torch.bfloat16
+    with pytest.raises(ValueError, match="precision must be one of"):
+        resolve_precision("fp8")
+
+
+def test_auto_follows_the_cpu_flags(monkeypatch):
+    monkeypatch.setattr(precision, "_cpu_flags", lambda: frozenset({"avx2", "fma"}))
+    assert not bf16_is_fast("cpu") and resolve_precision("auto", "cpu") is None
+    monkeypatch.setattr(precision, "_cpu_flags", lambda: frozenset({"avx2", "amx_bf16"}))
+    monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: True)
+    assert bf16_is_fast("cpu") and resolve_precision("auto", "cpu") is torch.bfloat16
+    monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: False)
+    assert resolve_precision("auto", "cpu") is None  # no oneDNN: the clean fallback
+
+
+def test_bf16_outputs_are_float32_and_close_to_the_reference():
+    ref, fast = _net(), _net().set_precision(torch.bfloat16)
+    hm, buf = _inputs()
+    (l32, v32), (l16, v16) = ref(hm, buf), fast(hm, buf)
+    assert l16.dtype == v16.dtype == torch.float32 and l16.shape == l32.shape
+    assert torch.allclose(l16, l32, atol=0.05, rtol=0.05)
+    assert torch.allclose(v16, v32, atol=0.05)
+    assert torch.allclose(fast.policy_logits(hm, buf), l16) and torch.allclose(fast.state_value(hm, buf), v16)
+    assert all(p.is_contiguous(memory_format=torch.channels_last)
+               for p in fast.policy_trunk.parameters() if p.dim() == 4)
+
+
+def test_master_weights_stay_float32_and_the_weights_are_portable():
+    fast = _net().set_precision(torch.bfloat16)
+    hm, buf = _inputs()
+    logits, value = fast(hm, buf)
+    (logits.logsumexp(-1).sum() + value.sum()).backward()
+    assert all(p.dtype == torch.float32 and p.grad.dtype == torch.float32 for p in fast.parameters())
+    # a checkpoint of the fast net loads into a plain float32 net and computes exactly as it
+    plain = _net(seed=1)
+    plain.load_state_dict(fast.state_dict())
+    back = fast.set_precision(None)
+    assert back.compute_dtype is None
+    assert torch.equal(plain(hm, buf)[0], back(hm, buf)[0])
+
+
+def test_float64_nets_keep_their_dtype():
+    net = _net().double()
+    assert net(*_inputs())[0].dtype == torch.float64
+
+
+def test_alphabpp_config_sets_the_precision():
+    base = dict(bin_size=(4, 4, 4), size_range=(1, 2), net_width=8, net_depth=2, eval_num=2)
+    for name, want in (("float32", None), ("bfloat16", torch.bfloat16),
+                       ("auto", resolve_precision("auto", "cpu"))):
+        cfg = AlphaBPPConfig(**base, precision=name)
+        assert make_network(make_env(cfg, num_envs=1), cfg).compute_dtype is want
+    with pytest.raises(ValueError, match="precision"):
+        AlphaBPPConfig(**base, precision="half")
