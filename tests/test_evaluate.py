@@ -229,3 +229,25 @@ def test_committed_results_render():
     """Every rows file in docs/results/ has the row schema (other JSON belongs elsewhere)."""
     text = recipe("results_table.py")["render_markdown"](ROOT / "docs" / "results")
     assert "## k=0, b=1" in text and "| best |" in text
+
+
+def test_readme_results_summary_is_the_committed_rows():
+    """The README's summary table is generated from docs/results/*.json (kept in step)."""
+    ns = recipe("results_table.py")
+    start, end = ns["README_MARKERS"]
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split(start, 1)[1].split(end, 1)[0].lstrip("\n")
+    assert block == ns["render_summary"](ROOT / "docs" / "results"), (
+        "README results summary is stale: run python recipes/results_table.py --render-only")
+    assert "| 0, 1 | CUT-1 | best " in block
+
+
+def test_update_readme_replaces_only_the_summary_block(tmp_path):
+    ns = recipe("results_table.py")
+    start, end = ns["README_MARKERS"]
+    path = tmp_path / "README.md"
+    path.write_text(f"intro\n{start}\nold table\n{end}\nafter\n")
+    assert ns["update_readme"](path, "| new |\n")
+    assert path.read_text() == f"intro\n{start}\n| new |\n{end}\nafter\n"
+    path.write_text("no markers\n")
+    assert not ns["update_readme"](path, "| new |\n")
