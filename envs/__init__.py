@@ -9,10 +9,12 @@ Examples:
 
 from .core import ORIENTATIONS, decode_action, encode_action, feasible_mask, orient, place
 from .packing import PackingEnv
+from .masking import ActionMask
 from .gym import ENV_ID, OnlinePackingEnv  # registers "rlpack/OnlinePacking-v0"
 from .rules import RULES, get_rule
 
 __all__ = [
+    "ActionMask",
     "ENV_ID",
     "OnlinePackingEnv",
     "ORIENTATIONS",

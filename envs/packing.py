@@ -27,6 +27,17 @@ TensorDict keys (batch ``[N]``):
     reward              [N, 1]          float32, 10 * V_item / V_bin
     done, terminated    [N, 1]          bool
 
+The action spec is a ``Categorical`` whose ``mask`` is kept equal to the latest
+``action_mask`` the env wrote (``update_mask`` after every reset and step of all
+``N`` rows; all True in finished rows, see :func:`spec_mask`), so ``rand_action``,
+``env.rollout()`` without a policy, ``check_env_specs`` and TorchRL's ``ActionMask``
+transform see only feasible actions. To sample for a copied state instead, restore it
+first (``env.reset(td, set_state=True)``). Over ``SerialEnv`` / ``ParallelEnv`` append
+:class:`rlpack.envs.ActionMask` to the batched env: its own action spec cannot see the
+workers' masks. ``step`` trusts ``action_mask`` and
+``buffer`` as the env wrote them (it does not recompute them); a state restored with
+``reset(td, set_state=True)`` is checked once, at restore time.
+
 Examples:
     >>> from rlpack.envs import PackingEnv
     >>> env = PackingEnv(batch_size=4, buffer_size=3, rotations=1, generator="rs", seed=0)
@@ -53,6 +64,17 @@ from .sources import GeneratorSource, ItemSource, SequenceSource
 STATE_KEYS = ("sequence", "cursor", "buffer_index", "sequence_id")
 
 
+def spec_mask(action_mask: Tensor) -> Tensor:
+    """The action spec's mask for an ``action_mask``: the same, but all True in rows where no
+    action is feasible (finished rows, whose step is a no-op), so sampling never fails.
+
+    Examples:
+        >>> spec_mask(torch.tensor([[True, False], [False, False]])).tolist()
+        [[True, False], [True, True]]
+    """
+    return action_mask | ~action_mask.any(-1, keepdim=True)
+
+
 class PackingEnv(EnvBase):
     """Batched online 3D bin packing with an item buffer, rotations and lookahead.
 
@@ -69,7 +91,8 @@ class PackingEnv(EnvBase):
             file (Zhao ``.pt`` or JSON). Row ``i`` takes sequence ``i`` at the first
             reset; later resets take the next unused one (wrapping around).
         generator: ``"rs"``, ``"cut1"`` or ``"cut2"``, used when ``sequences`` is None.
-        seed: seed of the generator stream and of ``rand_action``.
+        seed: seed of the generator stream. ``rand_action`` samples the action spec
+            (its mask is the latest output's ``action_mask``) with torch's global RNG.
         size_range: ``(min, max)`` item side for generators.
         sequence_length: items per RS sequence for the generator.
         invalid_action: ``"raise"`` (a ``ValueError`` naming row and action) or
@@ -162,11 +185,13 @@ class PackingEnv(EnvBase):
             obs["lookahead"] = Bounded(0, side, shape=(N, n, 3), **long)
         self.observation_spec = Composite(obs, shape=(N,), device=self.device)
         self.action_spec = Categorical(self.num_actions, shape=(N,), dtype=torch.long,
-                                       device=self.device)
+                                       device=self.device,
+                                       mask=torch.ones(N, self.num_actions, dtype=torch.bool,
+                                                       device=self.device))
         self.reward_spec = Unbounded(shape=(N, 1), dtype=torch.float32, device=self.device)
 
     def _set_seed(self, seed: int | None) -> None:
-        self.rng = torch.Generator(device=self.device)
+        self.rng = torch.Generator(device=self.device)  # seeded; for callers (checkpointed by algorithms)
         self.rng.manual_seed(0 if seed is None else int(seed))
 
     # ------------------------------------------------------------ observation
@@ -194,6 +219,8 @@ class PackingEnv(EnvBase):
         rows = torch.Size(entries["height_map"].shape[:1])
         out = TensorDict._new_unsafe(entries, batch_size=rows, device=self.device)
         self._latest["output"] = out  # only for render() without a tensordict; never read by step
+        if rows == self.batch_size:  # the env's own rows (planners step other batch sizes)
+            self.full_action_spec["action"].update_mask(spec_mask(entries["action_mask"]))
         return out
 
     def observe(self, state: dict | TensorDictBase) -> TensorDict:
@@ -262,6 +289,13 @@ class PackingEnv(EnvBase):
             for key in fresh:
                 state[key][rows] = fresh[key]
         out = self._observe(state)
+        old = self.full_action_spec["action"].mask
+        if len(rows) < N and old is not None and old.shape == out["action_mask"].shape:
+            # the other rows' masks as they were, so transforms that read this output (TorchRL's
+            # ActionMask) and the action spec stay right for every row
+            fresh_mask = out["action_mask"][rows]
+            out["action_mask"] = old.clone()
+            out["action_mask"][rows] = fresh_mask
         out["done"] = torch.zeros(N, 1, dtype=torch.bool, device=self.device)
         out["terminated"] = out["done"].clone()
         return self._tensordict(out)
@@ -271,9 +305,50 @@ class PackingEnv(EnvBase):
         if tensordict is None:
             raise ValueError("reset(set_state=True) needs a tensordict holding the state")
         try:
+            self.check_state(tensordict)
             return self.observe(tensordict.clone())
         except ValueError as err:
             raise ValueError(f"reset(set_state=True): {err}") from None
+
+    def check_state(self, state: TensorDictBase) -> None:
+        """Check a state before it is restored: shapes, ranges, and that ``buffer`` holds the
+        ``sequence`` items that ``buffer_index`` names, in any orientation (zeros where it
+        is -1). ``step`` then reads the item sizes from ``buffer``.
+
+        Raises:
+            ValueError: naming the key (and the row) that is wrong.
+        """
+        keys = ("height_map", "buffer") + STATE_KEYS
+        missing = [k for k in keys if k not in state.keys()]
+        if missing:
+            raise ValueError(f"a state needs the keys {missing}")
+        (W, L, H), b = self.bin_size, self.buffer_size
+        hm, buffer, seq = state.get("height_map"), state.get("buffer"), state.get("sequence")
+        cursor, index = state.get("cursor"), state.get("buffer_index")
+        M = hm.shape[0] if hm.dim() else 0
+        want = {"height_map": (M, W, L), "buffer": (M, b, 3), "buffer_index": (M, b), "cursor": (M,)}
+        for key, shape in want.items():
+            if tuple(state.get(key).shape) != shape:
+                raise ValueError(f"{key} has shape {list(state.get(key).shape)}, expected {list(shape)}")
+        if seq.dim() != 3 or seq.shape[0] != M or seq.shape[2] != 3:
+            raise ValueError(f"sequence has shape {list(seq.shape)}, expected [{M}, T, 3]")
+        T = seq.shape[1]
+
+        def first_bad(bad: Tensor, what: str) -> None:
+            if bool(bad.any()):
+                row = int(bad.reshape(M, -1).any(-1).nonzero()[0])
+                raise ValueError(f"{what} in batch row {row}")
+
+        first_bad((hm < 0) | (hm > H), f"height_map outside 0..{H}")
+        first_bad((cursor < 0) | (cursor > T), f"cursor outside 0..{T} (the sequence length)")
+        first_bad((index < -1) | (index >= T), f"buffer_index outside -1..{T - 1}")
+        first_bad((index >= cursor[:, None]), "buffer_index names an item at or after the cursor")
+        items = seq.gather(1, index.clamp(min=0)[..., None].expand(-1, -1, 3))
+        expected = torch.where((index >= 0)[..., None], items, 0)
+        # a turned item (e.g. a symmetry image) is the same item: compare the sorted sides
+        differ = (buffer.sort(-1).values != expected.sort(-1).values).any(-1)
+        first_bad(differ, "buffer does not hold the sequence items that buffer_index names "
+                          "(in any orientation; zeros where it is -1)")
 
     # ------------------------------------------------------------------- step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -281,7 +356,13 @@ class PackingEnv(EnvBase):
         hm = tensordict.get("height_map")
         buffer = tensordict.get("buffer")
         mask = tensordict.get("action_mask")
-        action = tensordict.get("action").reshape(-1).long()
+        action = tensordict.get("action", None)
+        if action is None:
+            raise ValueError("step needs an 'action' entry: one flat action index per batch row")
+        if action.dtype.is_floating_point or action.dtype.is_complex or action.dtype == torch.bool:
+            raise ValueError(f"action must be an integer tensor (flat action indices), got dtype "
+                             f"{action.dtype}")
+        action = action.reshape(-1).long()
         done = tensordict.get("done", None)
         live = torch.ones_like(action, dtype=torch.bool) if done is None else ~done.reshape(-1)
 
@@ -340,17 +421,6 @@ class PackingEnv(EnvBase):
         return self._tensordict(out)
 
     # ---------------------------------------------------------------- helpers
-    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
-        """A uniformly random *feasible* action per row (action 0 where none is)."""
-        if tensordict is None or "action_mask" not in tensordict.keys():
-            return super().rand_action(tensordict)
-        mask = tensordict.get("action_mask")
-        weights = mask.float()
-        weights[~mask.any(-1)] = 1.0
-        action = torch.multinomial(weights, 1, generator=self.rng).squeeze(-1)
-        tensordict.set("action", action)
-        return tensordict
-
     def render(self, tensordict: TensorDictBase | None = None, row: int = 0, **kwargs):
         """RGB frame ``[H, W, 3]`` uint8 of one row's bin (its height map as columns).
 

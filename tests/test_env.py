@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from torchrl.envs.utils import check_env_specs, step_mdp
@@ -118,9 +119,9 @@ def test_rotation_k5_uses_the_documented_order():
 
 def test_size_is_read_from_the_state_buffer():
     """A planner may hand the env an edited (e.g. rotated) state: the buffer decides the size."""
-    env = PackingEnv(buffer_size=2, sequences=[ITEMS])
+    env = PackingEnv(buffer_size=2, sequences=[[[2, 3, 2]] + ITEMS[1:]])
     td = env.reset()
-    td["buffer"][0, 0] = torch.tensor([3, 2, 2])
+    td["buffer"][0, 0] = torch.tensor([3, 2, 2])  # the first item, turned
     td = env.reset(td, set_state=True)  # recompute the mask for the edited buffer
     td = step(env, td, act(env, slot=0))
     assert td["placed_size"][0].tolist() == [3, 2, 2]
@@ -403,8 +404,11 @@ def test_bad_files_refused_at_load(tmp_path):
     path.write_text("not json")
     with pytest.raises(ValueError, match="JSON"):
         PackingEnv(sequences=str(path))
-    path.write_text(json.dumps([[[2, 2, 2], [10, 10, 10]]]))  # a trailing bin-sized sentinel is no item
-    assert PackingEnv(sequences=path).reset()["sequence"][0].tolist() == [[2, 2, 2]]
+    path.write_text(json.dumps([[[2, 2, 2], [10, 10, 10]]]))  # in a user's file a bin-sized item is an item
+    assert PackingEnv(sequences=path).reset()["sequence"][0].tolist() == [[2, 2, 2], [10, 10, 10]]
+    zhao_copy = tmp_path / "cut_2.json"  # in Zhao's files it is their end marker
+    zhao_copy.write_text(json.dumps([[[2, 2, 2], [10, 10, 10]]]))
+    assert PackingEnv(sequences=zhao_copy).reset()["sequence"][0].tolist() == [[2, 2, 2]]
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -456,8 +460,10 @@ def test_check_env_specs_and_rollout(name):
 
 
 def test_render_rgb_frame_and_pixel_transform():
-    from torchrl.envs import TransformedEnv
+    from torchrl.envs import Compose, TransformedEnv
     from torchrl.record import PixelRenderTransform
+
+    from rlpack.envs import ActionMask
 
     env = PackingEnv(batch_size=2, generator="cut1")
     env.rollout(5)
@@ -466,6 +472,132 @@ def test_render_rgb_frame_and_pixel_transform():
     assert frame.std() > 0  # not a blank canvas
     with pytest.raises(ValueError, match="row"):
         env.render(row=2)
+    # a TransformedEnv keeps its own copy of the action spec: ActionMask keeps its mask current
     video_env = TransformedEnv(PackingEnv(batch_size=1, generator="cut1"),
-                               PixelRenderTransform(pass_tensordict=True))
+                               Compose(ActionMask(), PixelRenderTransform(pass_tensordict=True)))
     assert "pixels" in video_env.rollout(2).keys()
+
+
+# ------------------------------------------------ the action spec's mask, TorchRL wrappers
+def test_action_spec_mask_follows_action_mask():
+    from rlpack.envs.packing import spec_mask
+
+    env = PackingEnv(batch_size=3, bin_size=(4, 4, 4), buffer_size=2, size_range=(2, 3))
+    td = env.reset()
+    spec = env.full_action_spec["action"]
+    for _ in range(40):
+        assert torch.equal(spec.mask, spec_mask(td["action_mask"]))
+        td = env.rand_action(td)
+        live = ~td["done"].squeeze(-1)
+        assert td["action_mask"].gather(1, td["action"][:, None]).squeeze(1)[live].all()
+        td, td_next = env.step_and_maybe_reset(td)  # automatic partial resets included
+        td = td_next
+    assert spec_mask(torch.zeros(1, 3, dtype=torch.bool)).all()  # finished rows: anything goes
+
+
+@pytest.mark.parametrize("wrap", ["plain", "action_mask", "serial", "parallel"])
+def test_torchrl_wrappers_pass_check_env_specs_and_sample_feasible_actions(wrap):
+    from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from rlpack.envs import ActionMask
+
+    def make(batch=1):
+        return PackingEnv(batch_size=batch, bin_size=(4, 4, 4), buffer_size=2, size_range=(2, 3))
+
+    env = {"plain": lambda: make(3),
+           "action_mask": lambda: TransformedEnv(make(3), ActionMask()),
+           "serial": lambda: TransformedEnv(SerialEnv(2, make), ActionMask()),
+           "parallel": lambda: TransformedEnv(ParallelEnv(2, make), ActionMask())}[wrap]()
+    try:
+        check_env_specs(env)
+        td = env.rollout(60, break_when_any_done=False)  # many automatic resets on a 4x4x4 bin
+        assert td["next", "done"].any()
+        assert td["action_mask"].gather(-1, td["action"].unsqueeze(-1)).all()
+    finally:
+        env.close()
+
+
+def test_torchrl_action_mask_transform_works_on_the_env():
+    from torchrl.envs import TransformedEnv
+    from torchrl.envs.transforms import ActionMask as TorchRLActionMask
+
+    env = TransformedEnv(PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(2, 3)),
+                         TorchRLActionMask())
+    td = env.rollout(60, break_when_any_done=False)
+    assert td["action_mask"].gather(-1, td["action"].unsqueeze(-1)).all()
+
+
+# ------------------------------------------------------------- careless inputs
+def test_one_sequence_given_as_a_2d_list_or_tensor_is_one_sequence():
+    items = [[2, 2, 2], [3, 3, 3], [1, 2, 3]]
+    for given in (items, torch.tensor(items), np.array(items)):
+        env = PackingEnv(sequences=given)
+        assert len(env.source) == 1 and env.reset()["sequence"][0].tolist() == items
+    two = PackingEnv(sequences=[items, items[:1]])
+    assert len(two.source) == 2
+    with pytest.raises(ValueError, match="one item"):
+        PackingEnv(sequences=[2, 2, 2])
+
+
+@pytest.mark.parametrize("sequences, match", [
+    ([[[2.5, 2, 2]]], r"sequence 0 item 0: size \[2.5, 2, 2\] is not a whole number"),
+    ([[[2, 2, 2]], [[1, 1, 1], [3.9, 1, 1]]], r"sequence 1 item 1: .* not a whole number"),
+    (torch.tensor([[[2.0, 2, 2], [2.5, 1, 1]]]), r"sequence 0 item 1: .* not a whole number"),
+    (torch.tensor([[2.0, 2, 2], [float("nan"), 1, 1]]), r"sequence 0 item 1: size \[nan"),
+    ([[[float("inf"), 2, 2]]], r"sequence 0 item 0: size \[inf"),
+    ([[[True, 2, 2]]], "booleans"),
+    ([], "sequences is empty"),
+    (torch.zeros(0, 5, 3, dtype=torch.long), "sequences is empty"),
+])
+def test_bad_sizes_and_empty_sequences_are_refused(sequences, match):
+    with pytest.raises(ValueError, match=match):
+        PackingEnv(sequences=sequences)
+
+
+def test_whole_float_sizes_are_read_as_ints():
+    env = PackingEnv(sequences=torch.tensor([[[2.0, 3.0, 4.0]]]))
+    assert env.reset()["sequence"].dtype == torch.long and env.source.data[0, 0].tolist() == [2, 3, 4]
+
+
+def test_empty_sequence_file_is_refused(tmp_path):
+    path = tmp_path / "none.json"
+    path.write_text("[]")
+    with pytest.raises(ValueError, match="no sequences"):
+        PackingEnv(sequences=path)
+
+
+def test_step_needs_an_integer_action():
+    env = PackingEnv(batch_size=2)
+    td = env.reset()
+    with pytest.raises(ValueError, match="'action' entry"):
+        env.step(td.clone())
+    for bad in (torch.tensor([0.0, 1.0]), torch.tensor([True, False])):
+        with pytest.raises(ValueError, match="integer tensor"):
+            env.step(td.clone().set("action", bad))
+    env.step(td.clone().set("action", torch.tensor([0, 0], dtype=torch.int32)))  # any int dtype
+
+
+def test_restoring_a_bad_state_is_refused():
+    env = PackingEnv(batch_size=2, buffer_size=2, generator="rs", seed=0)
+    good = env.reset()
+    env.reset(good.clone(), set_state=True)  # fine
+
+    def broken(key, row, value):
+        td = good.clone()
+        td[key][row] = value
+        return td
+
+    T = good["sequence"].shape[1]
+    cases = [
+        (broken("cursor", 1, T + 1), rf"cursor outside 0..{T} .* row 1"),
+        (broken("cursor", 0, -1), "cursor outside"),
+        (broken("buffer_index", 1, torch.tensor([0, T])), r"buffer_index outside -1.* row 1"),
+        (broken("buffer_index", 0, torch.tensor([0, 5])), "at or after the cursor"),
+        (broken("buffer", 0, torch.tensor([[9, 9, 9], [9, 9, 9]])), "buffer does not hold the sequence"),
+        (broken("height_map", 0, 11), "height_map outside"),
+        (good.clone().set("buffer", good["buffer"][:, :1].clone()), "buffer has shape"),
+    ]
+    for td, match in cases:
+        with pytest.raises(ValueError, match="reset\\(set_state=True\\): .*" + match):
+            env.reset(td, set_state=True)

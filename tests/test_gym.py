@@ -19,9 +19,9 @@ CONFIGS = {
 }
 
 
-def masked_episode(env, seed: int, rng: np.random.Generator):
+def masked_episode(env, seed: int | None, rng: np.random.Generator, options: dict | None = None):
     """Play one episode with random feasible actions: (actions, observations, rewards, infos)."""
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed, options=options)
     actions, observations, rewards, infos = [], [obs], [], [info]
     terminated = False
     while not terminated:
@@ -63,7 +63,9 @@ def test_spaces_and_observation():
     assert space["action_mask"].n == env.action_space.n == 2 * 2 * 6 * 8
     obs, info = env.reset(seed=0)
     assert obs in space and obs["action_mask"].dtype == np.int8
+    mask = info.pop("action_mask")
     assert info == {"packed_items": 0, "packed_volume": 0, "utilization": 0.0, "invalid_action": False}
+    assert mask.dtype == bool and np.array_equal(mask, obs["action_mask"].astype(bool))
     assert np.array_equal(env.action_masks(), obs["action_mask"].astype(bool))
 
 
@@ -72,20 +74,28 @@ def test_reset_seed_is_reproducible():
     first = masked_episode(env, 5, np.random.default_rng(1))
     env.reset()  # move the stream on
     again = masked_episode(env, 5, np.random.default_rng(1))
-    assert first[0] == again[0] and first[2] == again[2] and first[3] == again[3]
-    for a, b in zip(first[1], again[1]):
+    assert first[0] == again[0] and first[2] == again[2]
+    for a, b in zip(first[1] + first[3], again[1] + again[3]):
         assert all(np.array_equal(a[key], b[key]) for key in a)
-    # reset(seed=s) starts at generator sequence s; each later reset() takes the next one
+    # without a seed the episodes take the source's sequences in order;
+    # options={"sequence": i} plays sequence i of the source as given
     want = PackingEnv(batch_size=8, buffer_size=2, generator="rs", seed=0).reset()["buffer"].numpy()
-    assert np.array_equal(env.reset(seed=5)[0]["buffer"], want[5])
-    assert np.array_equal(env.reset()[0]["buffer"], want[6])
-    assert np.array_equal(env.reset(seed=2)[0]["buffer"], want[2])
+    fresh = OnlinePackingEnv(buffer_size=2, generator="rs", seed=0)
+    assert np.array_equal(fresh.reset()[0]["buffer"], want[0])
+    assert np.array_equal(fresh.reset()[0]["buffer"], want[1])
+    assert np.array_equal(env.reset(options={"sequence": 5})[0]["buffer"], want[5])
+    assert np.array_equal(env.reset(options={"sequence": 2})[0]["buffer"], want[2])
+    seeded = env.reset(seed=7)[0]["buffer"]
+    assert np.array_equal(env.reset(seed=7)[0]["buffer"], seeded)
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"sequnce": 1})
 
 
 def test_episode_matches_the_core_env():
     kwargs = dict(buffer_size=3, rotations=1, lookahead=2, generator="cut2", seed=4)
     env = OnlinePackingEnv(**kwargs)
-    actions, observations, rewards, infos = masked_episode(env, 2, np.random.default_rng(3))
+    actions, observations, rewards, infos = masked_episode(env, None, np.random.default_rng(3),
+                                                           options={"sequence": 2})
     batched = PackingEnv(batch_size=1, **kwargs)
     batched.source.position = 2
     td = batched.reset()
@@ -102,11 +112,17 @@ def test_episode_matches_the_core_env():
     assert sum(rewards) * W * L * H / 10 == pytest.approx(infos[-1]["packed_volume"])
 
 
-def test_reset_seed_starts_at_that_sequence():
+def test_reset_on_a_file_wraps_and_a_seed_shuffles_it():
     env = OnlinePackingEnv(buffer_size=2, sequences=[[[s + 1, 1, 1]] * 2 for s in range(4)])
-    widths = [int(env.reset(seed=3)[0]["buffer"][0, 0])] + [int(env.reset()[0]["buffer"][0, 0])
-                                                               for _ in range(3)]
-    assert widths == [4, 1, 2, 3]  # the file wraps around
+
+    def widths(n, **kwargs):
+        return [int(env.reset(**(kwargs if i == 0 else {}))[0]["buffer"][0, 0]) for i in range(n)]
+
+    assert widths(5) == [1, 2, 3, 4, 1]  # the file in order, wrapping around
+    assert widths(4, options={"sequence": 3}) == [4, 2, 3, 4]  # sequence 3, then the stream goes on
+    shuffled = widths(8, seed=1)
+    assert sorted(shuffled[:4]) == [1, 2, 3, 4] and shuffled[4:] == shuffled[:4]  # each once per pass
+    assert widths(4, seed=1) == shuffled[:4]
 
 
 def test_infeasible_action_terminates_by_default():
@@ -147,3 +163,85 @@ def test_bad_arguments():
         OnlinePackingEnv(render_mode="human")
     with pytest.raises(ValueError, match="buffer_size"):
         gymnasium.make(ENV_ID, buffer_size=0)
+
+
+# ------------------------------------------------------------ other RL libraries
+def test_fresh_interpreter_makes_the_env_by_module_and_id():
+    """Gymnasium 1.x loads no plugin entry points: ``"module:id"`` imports rlpack on the way."""
+    import subprocess
+    import sys
+
+    code = ("import gymnasium, sys; env = gymnasium.make('rlpack.envs:rlpack/OnlinePacking-v0'); "
+            "obs, _ = env.reset(seed=0); print(sorted(obs), 'rlpack.envs' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "['action_mask', 'buffer', 'height_map'] True" in out.stdout
+
+
+def _sb3_style_vec_env(env_id: str, n_envs: int, seed: int, **env_kwargs):
+    """What Stable-Baselines3's ``make_vec_env`` does with an id (it is not a dependency):
+    ``gymnasium.make(id, render_mode="rgb_array", **kwargs)``, a Monitor-like wrapper, and
+    ``reset(seed=seed + i)`` for copy ``i``."""
+    from gymnasium.wrappers import RecordEpisodeStatistics
+
+    envs = [RecordEpisodeStatistics(gymnasium.make(env_id, render_mode="rgb_array", **env_kwargs))
+            for _ in range(n_envs)]
+    observations = [env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]
+    return envs, observations
+
+
+def test_sb3_make_vec_env_style_with_rgb_array_and_maskable_lookup():
+    envs, observations = _sb3_style_vec_env(ENV_ID, 4, seed=0, buffer_size=2, generator="cut1")
+    for env, obs in zip(envs, observations):
+        # sb3-contrib's MaskablePPO finds the mask through the wrappers like this
+        assert env.has_wrapper_attr("action_masks")
+        mask = env.get_wrapper_attr("action_masks")()
+        assert np.array_equal(mask, obs["action_mask"].astype(bool))
+        assert np.array_equal(env.unwrapped.action_masks(), mask)
+        frame = env.render()
+        assert frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
+        action = int(np.flatnonzero(mask)[0])
+        _, _, _, _, info = env.step(action)
+        assert np.array_equal(info["action_mask"], env.get_wrapper_attr("action_masks")())
+        env.close()
+    assert OnlinePackingEnv().render() is None  # render_mode None draws nothing
+    assert OnlinePackingEnv.metadata["render_modes"] == ["rgb_array"]
+
+
+def test_gymnasium_vector_api_sees_the_masks():
+    envs = gymnasium.make_vec(ENV_ID, num_envs=3, vectorization_mode="sync", buffer_size=2)
+    obs, infos = envs.reset(seed=0)
+    masks = np.stack(envs.call("action_masks"))
+    assert masks.shape == (3, 2 * 10 * 10) and masks.dtype == bool
+    assert np.array_equal(infos["action_mask"], masks)
+    assert np.array_equal(obs["action_mask"].astype(bool), masks)
+    for _ in range(30):  # through automatic resets too
+        actions = np.array([int(np.flatnonzero(m)[0]) if m.any() else 0 for m in infos["action_mask"]])
+        obs, _, _, _, infos = envs.step(actions)
+        assert np.array_equal(infos["action_mask"], np.stack(envs.call("action_masks")))
+    envs.close()
+
+
+def test_seeded_copies_get_their_own_sequence_streams():
+    """Copies seeded 0..3 (as vectorised envs seed them) share no sequence in 1000 episodes each."""
+    seen = {}
+    for seed in range(4):
+        env = OnlinePackingEnv(generator="cut2")
+        for episode in range(1000):
+            env.reset(seed=seed if episode == 0 else None)
+            key = env._state["sequence"][0].numpy().tobytes()
+            assert key not in seen, f"copy {seed} episode {episode} replays {seen[key]}"
+            seen[key] = (seed, episode)
+    again = OnlinePackingEnv(generator="cut2")
+    again.reset(seed=2)
+    again.reset()
+    assert seen[again._state["sequence"][0].numpy().tobytes()] == (2, 1)  # one seed is reproducible
+
+
+def test_observation_without_the_mask():
+    env = OnlinePackingEnv(buffer_size=2, lookahead=1, mask_in_observation=False)
+    assert set(env.observation_space) == {"height_map", "buffer", "lookahead"}
+    obs, info = env.reset(seed=0)
+    assert set(obs) == {"height_map", "buffer", "lookahead"} and obs in env.observation_space
+    assert info["action_mask"].any() and np.array_equal(info["action_mask"], env.action_masks())
+    check_env(env)

@@ -497,7 +497,7 @@ def test_equivariance_through_the_env(bin_size, k):
             break
         td = stepped
     assert not td["done"].any()
-    td = env.rand_action(td)
+    td = env.rand_action(env.reset(td, set_state=True))  # rand_action samples the latest state's mask
     nxt = env.step(td.clone())["next"]
     for g in range(8):
         bg = transformed_bin_size(bin_size, g)
