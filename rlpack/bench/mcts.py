@@ -84,7 +84,7 @@ def measure_network(batch: int, decisions: int, simulations: int = SIMULATIONS,
     from rlpack.models import from_env, make_policy_value
 
     env = PackingEnv(batch_size=batch, generator="rs", seed=0)
-    net = from_env(env, "paper").eval()
+    net = from_env(env, "paper").eval().set_precision(dtype)  # + channels-last with bf16
     prior, _ = make_policy_value(net)
     planner = MCTS(env, simulations=simulations, rollout_policy="prior", prior_net=prior,
                    network_dtype=dtype, oracle=oracle, seed=0)

@@ -1,0 +1,192 @@
+"""Score every table cell's committed network, paired against the best heuristic and under search.
+
+For each cell of :data:`rlpack.algorithms.cells.CELLS` (``--cells`` picks some), the
+network ``docs/results/networks/CELL.pt`` acts alone (greedy, non-oracle) on
+
+* Zhao et al.'s test file, sequences 1..100 (the seed paper's protocol), and
+* the same file's sequences 101..300 (never used for training or selection: every
+  network trained on generated sequences and was selected on generated ones),
+
+each paired against the ``best`` heuristic on the same sequences; with
+``--simulations N`` (0 = skip) the non-oracle MCTS with the network as prior and
+greedy network rollouts also plays 1..100, paired against the network alone.
+
+Rows (network alone; search) go to ``docs/results/cells.json`` (the rows format of
+``recipes/results_table.py``, merged cell by cell), the paired figures and each run's
+training summary (stages, updates, frames, minutes from ``runs/CELL``) to
+``docs/studies/cells.json``; ``docs/results.md`` is regenerated afterwards with
+``python recipes/results_table.py --render-only``.
+
+    python recipes/cell_results.py                              # all cells, no search
+    python recipes/cell_results.py --cells cut2_k0_b3 --simulations 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import shlex
+import sys
+
+import torch
+
+from rlpack.algorithms.cells import CELLS, Cell
+from rlpack.atomic import write_json
+from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads, versions
+from rlpack.models import load_checkpoint
+from rlpack.training import read_metric
+
+# ---------------------------------------------------------------- config
+TEST = (1, 100)  # Zhao's sequences: the paper's protocol
+FURTHER = (101, 200)  # 200 further sequences of the same files
+ROWS = pathlib.Path("docs/results/cells.json")
+STUDY = pathlib.Path("docs/studies/cells.json")
+NETWORK_LABEL = "Trained network alone, greedy ({stages}; rlpack, 64x6 nets, CPU)"
+SEARCH_LABEL = ("Non-oracle MCTS, {sims} sims, the cell's trained network as prior and greedy "
+                "rollouts (rlpack)")
+
+
+def _cell_stats(result, paired: dict | None = None) -> dict:
+    s = result.summary()
+    out = {"packed_items": s["mean"]["packed_items"], "utilization": s["mean"]["utilization"],
+           "stderr_utilization": s["stderr"]["utilization"], "episodes": s["episodes"],
+           "wall_time_s": result.wall_time}
+    if paired is not None:
+        out["paired"] = paired
+    return out
+
+
+def training_summary(cell: Cell, run_dir: pathlib.Path) -> dict:
+    """Stages, updates, frames and minutes of ``run_dir`` (empty when it is not here)."""
+    network = load_checkpoint(cell.network_path)
+    summary = {"frames": network.get("frames"), "search_updates": network.get("updates")}
+    if not (run_dir / "config.json").exists():
+        return summary
+    cfg = json.loads((run_dir / "config.json").read_text())
+    _, rl = read_metric(run_dir, "rl/iterations") if _has(run_dir, "rl/iterations") else ([], [])
+    _, secs = read_metric(run_dir, "time/iteration_s")
+    _, acc = (read_metric(run_dir, "pretrain/accuracy") if _has(run_dir, "pretrain/accuracy")
+              else ([], []))
+    summary.update({"run_dir": str(run_dir), "minutes": round(sum(secs) / 60, 1),
+                    "pretrain_teacher": cfg.get("pretrain_teacher"),
+                    "pretrain_accuracy": acc[-1] if acc else None,
+                    "rl_updates": int(rl[-1]) if rl else 0,
+                    "precision": cfg.get("precision", "float32"),
+                    "command": (f"bash scripts/campaign.sh MINUTES {cell.name}  # = python "
+                                f"recipes/train.py --algo alphabpp --config "
+                                f"recipes/configs/cells/{cell.name}.yaml --run-dir {run_dir}")})
+    return summary
+
+
+def _has(run_dir: pathlib.Path, metric: str) -> bool:
+    return any(run_dir.glob(f"csv/*/scalars/{metric}.csv"))
+
+
+def stages_label(summary: dict) -> str:
+    """Which stages ran: "supervised + self-critical RL", "... + search loop"."""
+    parts = [name for name, ran in (("supervised", summary.get("pretrain_teacher")),
+                                    ("self-critical RL", summary.get("rl_updates")),
+                                    ("search loop", summary.get("search_updates"))) if ran]
+    return " + ".join(parts) or "stages unknown"
+
+
+def _drop_cell(rows: list[dict], prefix: str, cell: Cell) -> list[dict]:
+    """``rows`` without ``cell``'s entry in rows whose method starts with ``prefix``
+    (a relabelled cell moves to its new row); rows left empty go."""
+    for row in rows:
+        if row["method"].startswith(prefix) and (row["rotations"], row["buffer_size"]) == (
+                cell.rotations, cell.buffer_size):
+            row["cells"].pop(cell.data, None)
+            row.get("commands", {}).pop(cell.data, None)
+    return [row for row in rows if row["cells"]]
+
+
+def _merge_row(rows: list[dict], method: str, cell: Cell, stats: dict, command: str) -> None:
+    for row in rows:
+        if (row["method"], row["rotations"], row["buffer_size"]) == (
+                method, cell.rotations, cell.buffer_size):
+            break
+    else:
+        row = {"method": method, "source": "measured (rlpack)", "rotations": cell.rotations,
+               "buffer_size": cell.buffer_size, "rules": "paper", "oracle": False, "cells": {},
+               "protocol": "Zhao test files, sequences 1..100", "commands": {}}
+        rows.append(row)
+    row["cells"][cell.data] = stats
+    row.setdefault("commands", {})[cell.data] = command
+
+
+def score_cell(cell: Cell, simulations: int, runs: pathlib.Path) -> tuple[dict, dict]:
+    """Network alone (test + further, paired with ``best``) and, optionally, under search."""
+    env = dict(bin_size=(10, 10, 10), buffer_size=cell.buffer_size, rotations=cell.rotations,
+               rules="paper")
+    net = {"checkpoint": str(cell.network_path)}
+    out: dict = {"cell": cell.name, "network": str(cell.network_path),
+                 "training": training_summary(cell, runs / cell.name)}
+    for part, (first, num) in (("test", TEST), ("further", FURTHER)):
+        data = load_dataset(f"zhao:{cell.data}", first, num)
+        alone = evaluate("network", data, policy_kwargs=net, **env)
+        best = evaluate("best", data, **env)
+        out[part] = {"sequences": f"zhao:{cell.data} {first}..{first + num - 1}",
+                     "network": _cell_stats(alone), "best": _cell_stats(best),
+                     "network_minus_best": paired_difference(alone, best)}
+        if part == "test":
+            test_alone, test_data = alone, data
+        print(f"{cell.name} {part:>7}: network {alone.summary()['mean']['utilization']:.4f} "
+              f"best {best.summary()['mean']['utilization']:.4f} paired "
+              f"{out[part]['network_minus_best']['mean'] * 100:+.2f} "
+              f"± {out[part]['network_minus_best']['stderr'] * 100:.2f}", flush=True)
+    if simulations:
+        search = evaluate("mcts", test_data, policy_kwargs={
+            **net, "simulations": simulations, "rollout_policy": "prior",
+            "rollout_temperature": 0.0, "network_dtype": torch.bfloat16, "oracle": False}, **env)
+        out["search"] = {"simulations": simulations, "oracle": False,
+                         "result": _cell_stats(search),
+                         "search_minus_network": paired_difference(search, test_alone)}
+        print(f"{cell.name}  search: {search.summary()['mean']['utilization']:.4f} paired vs "
+              f"network {out['search']['search_minus_network']['mean'] * 100:+.2f}", flush=True)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
+    p.add_argument("--simulations", type=int, default=0, help="also the non-oracle search (0: no)")
+    p.add_argument("--runs", type=pathlib.Path, default=pathlib.Path("runs"),
+                   help="where the cells' run dirs are (training summaries)")
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    set_threads(args.threads)
+    command = "python recipes/cell_results.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
+        "title": "rlpack trained networks per cell (measured)",
+        "description": ("Each cell's committed network (docs/results/networks/CELL.pt), trained "
+                        "on generated sequences of that data set only and selected on held-out "
+                        "generated ones; greedy, non-oracle. Paired figures against 'best' and "
+                        "on Zhao's sequences 101..300: docs/studies/cells.json."),
+        "rows": []}
+    study = json.loads(STUDY.read_text()) if STUDY.exists() else {"cells": {}}
+    for name in args.cells:
+        cell = CELLS[name]
+        out = score_cell(cell, args.simulations, args.runs)
+        previous = study["cells"].get(name, {})
+        if "search" not in out and previous.get("network") == out["network"] and "search" in previous:
+            out["search"] = previous["search"]  # a network-only rerun keeps the search figures
+        study["cells"][name] = out
+        label = NETWORK_LABEL.format(stages=stages_label(out["training"]))
+        rows_file["rows"] = _drop_cell(rows_file["rows"], "Trained network alone", cell)
+        _merge_row(rows_file["rows"], label, cell,
+                   {**out["test"]["network"], "paired": out["test"]["network_minus_best"]},
+                   command)
+        if "search" in out:
+            _merge_row(rows_file["rows"], SEARCH_LABEL.format(sims=out["search"]["simulations"]),
+                       cell, {**out["search"]["result"],
+                              "paired": out["search"]["search_minus_network"]}, command)
+        study["versions"] = versions()
+        write_json(STUDY, study)
+        write_json(ROWS, rows_file)
+    print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
+
+
+if __name__ == "__main__":
+    main()
