@@ -39,10 +39,12 @@ import functools
 import os
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from .rules import SupportRule, get_rule
+from .window import _window
 
 try:  # numba is a dependency, but keep the torch path working without it
     import numba as _numba
@@ -261,9 +263,86 @@ def _mask_loop(hm, sizes, height, rule, mask):  # pragma: no cover - jitted
                     mask[n, m, x, y] = _stable(rule, count, w * l, c)
 
 
+def _window_scratch(W, L):  # pragma: no cover - jitted
+    """Scratch of :func:`rlpack.envs.window._window_loop` for one ``[W, L]`` map."""
+    n = max(W, L)
+    ones = np.ones(n, dtype=np.int64)
+    return (np.empty((W, L), dtype=np.int64), np.empty((W, L), dtype=np.int64), ones,
+            np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+            np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+            np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
+
+
+def _window_row(hm, w, l, top, count, s):  # pragma: no cover - jitted
+    _window(hm, w, l, top, count, s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10])
+
+
+def _mask_window_loop(hm, sizes, height, rule, mask):  # pragma: no cover - jitted
+    """:func:`_mask_loop` with rest heights and support counts from the O(W*L) window."""
+    N, W, L = hm.shape
+    M = sizes.shape[1]
+    for n in _prange(N):
+        s = _window_scratch(W, L)
+        top = np.empty((W, L), dtype=np.int64)
+        count = np.empty((W, L), dtype=np.int64)
+        for m in range(M):
+            w = sizes[n, m, 0]
+            l = sizes[n, m, 1]
+            h = sizes[n, m, 2]
+            mask[n, m] = False
+            if w <= 0 or l <= 0 or w > W or l > L:
+                continue
+            _window_row(hm[n], w, l, top, count, s)
+            for x in range(W - w + 1):
+                for y in range(L - l + 1):
+                    z = top[x, y]
+                    if z + h > height:
+                        continue
+                    if z == 0:
+                        mask[n, m, x, y] = True
+                        continue
+                    c = ((hm[n, x, y] == z) + (hm[n, x + w - 1, y] == z)
+                         + (hm[n, x, y + l - 1] == z) + (hm[n, x + w - 1, y + l - 1] == z))
+                    mask[n, m, x, y] = _stable(rule, count[x, y], w * l, c)
+
+
+def _stats_window_loop(hm, sizes, height, rest, supported, corners, fits):  # pragma: no cover - jitted
+    """:func:`_stats_loop` with rest heights and support counts from the O(W*L) window."""
+    N, W, L = hm.shape
+    M = sizes.shape[1]
+    for n in _prange(N):
+        s = _window_scratch(W, L)
+        top = np.empty((W, L), dtype=np.int64)
+        count = np.empty((W, L), dtype=np.int64)
+        for m in range(M):
+            w = sizes[n, m, 0]
+            l = sizes[n, m, 1]
+            h = sizes[n, m, 2]
+            rest[n, m] = -1
+            supported[n, m] = 0
+            corners[n, m] = 0
+            fits[n, m] = False
+            if w <= 0 or l <= 0 or w > W or l > L:
+                continue
+            _window_row(hm[n], w, l, top, count, s)
+            for x in range(W - w + 1):
+                for y in range(L - l + 1):
+                    z = top[x, y]
+                    rest[n, m, x, y] = z
+                    supported[n, m, x, y] = count[x, y]
+                    corners[n, m, x, y] = ((hm[n, x, y] == z) + (hm[n, x + w - 1, y] == z)
+                                           + (hm[n, x, y + l - 1] == z)
+                                           + (hm[n, x + w - 1, y + l - 1] == z))
+                    fits[n, m, x, y] = z + h <= height
+
+
 #: named rules with a compiled form (others go through PlacementStats and the callable)
 COMPILED_RULES = {"paper": 0, "zhao2021": 1, "full": 2}
 PARALLEL_MIN_BATCH = 256  # below this, thread start-up costs more than it saves
+#: footprints of at least this many cells go through the O(W*L) window kernels
+#: (:mod:`rlpack.envs.window`); smaller ones read their cells directly (measured faster
+#: there: every 10x10 item, sides 2..5, stays on the direct read)
+WINDOW_MIN_AREA = 26
 
 if _numba is not None:
     _prange = _numba.prange
@@ -272,10 +351,29 @@ if _numba is not None:
     _stats_kernel_parallel = _numba.njit(cache=True, parallel=True, nogil=True)(_stats_loop)
     _mask_kernel = _numba.njit(cache=True, nogil=True)(_mask_loop)
     _mask_kernel_parallel = _numba.njit(cache=True, parallel=True, nogil=True)(_mask_loop)
+    _window_scratch = _numba.njit(cache=True, nogil=True)(_window_scratch)
+    _window_row = _numba.njit(cache=True, nogil=True)(_window_row)
+    _mask_window_kernel = _numba.njit(cache=True, nogil=True)(_mask_window_loop)
+    _mask_window_kernel_parallel = _numba.njit(cache=True, parallel=True, nogil=True)(_mask_window_loop)
+    _stats_window_kernel = _numba.njit(cache=True, nogil=True)(_stats_window_loop)
+    _stats_window_kernel_parallel = _numba.njit(cache=True, parallel=True, nogil=True)(_stats_window_loop)
 else:  # pragma: no cover
     _prange = range
     _stable = _stable_loop
     _stats_kernel = _stats_kernel_parallel = _mask_kernel = _mask_kernel_parallel = None
+    _mask_window_kernel = _mask_window_kernel_parallel = None
+    _stats_window_kernel = _stats_window_kernel_parallel = None
+
+
+def _kernel(sizes: Tensor, rows: int, plain, parallel, window, window_parallel, method: str):
+    """The compiled kernel for a call: window (large footprints) or plain, parallel or not."""
+    if method == "auto":
+        method = "window" if int((sizes[..., 0] * sizes[..., 1]).max(initial=0)) >= WINDOW_MIN_AREA else "cells"
+    if method not in ("window", "cells"):
+        raise ValueError(f"method must be 'auto', 'window' or 'cells', got {method!r}")
+    if method == "window":
+        return window_parallel if rows >= PARALLEL_MIN_BATCH else window
+    return parallel if rows >= PARALLEL_MIN_BATCH else plain
 
 
 def _compiled_rule_id(rule: str | SupportRule) -> int | None:
@@ -288,7 +386,7 @@ def _compiled_rule_id(rule: str | SupportRule) -> int | None:
     return None
 
 
-def _stats_numba(height_map: Tensor, sizes: Tensor, height: int) -> PlacementStats:
+def _stats_numba(height_map: Tensor, sizes: Tensor, height: int, method: str = "auto") -> PlacementStats:
     N, W, L = height_map.shape
     M = sizes.shape[1]
     hm = height_map.contiguous().numpy()
@@ -297,7 +395,8 @@ def _stats_numba(height_map: Tensor, sizes: Tensor, height: int) -> PlacementSta
     supported = torch.empty((N, M, W, L), dtype=torch.long)
     corners = torch.empty((N, M, W, L), dtype=torch.long)
     fits = torch.empty((N, M, W, L), dtype=torch.bool)
-    kernel = _stats_kernel_parallel if N >= PARALLEL_MIN_BATCH else _stats_kernel
+    kernel = _kernel(sz, N, _stats_kernel, _stats_kernel_parallel, _stats_window_kernel,
+                     _stats_window_kernel_parallel, method)
     kernel(hm, sz, height, rest.numpy(), supported.numpy(), corners.numpy(), fits.numpy())
     return PlacementStats(rest, supported, corners, fits)
 
@@ -308,7 +407,7 @@ def numba_available() -> bool:
 
 
 def placement_stats(
-    height_map: Tensor, sizes: Tensor, height: int, backend: str = "auto"
+    height_map: Tensor, sizes: Tensor, height: int, backend: str = "auto", method: str = "auto"
 ) -> PlacementStats:
     """Statistics of placing each candidate size at every (x, y).
 
@@ -317,6 +416,10 @@ def placement_stats(
         sizes: ``[N, M, 3]`` int64 candidate sizes (already oriented); zero = no item.
         height: the bin height ``H``.
         backend: ``"auto"``, ``"torch"`` or ``"numba"``.
+        method: numba only: ``"cells"`` reads every footprint cell (``W*L*w*l`` per
+            candidate), ``"window"`` the sliding window of :mod:`rlpack.envs.window`
+            (``W*L``), ``"auto"`` the window once a footprint has
+            :data:`WINDOW_MIN_AREA` cells. All give the same numbers.
 
     Returns:
         :class:`PlacementStats` of ``[N, M, W, L]`` tensors.
@@ -326,7 +429,7 @@ def placement_stats(
     if backend == "numba":
         if not numba_available():
             raise RuntimeError("backend='numba' requested but numba is not installed")
-        return _stats_numba(height_map.long(), sizes.long(), int(height))
+        return _stats_numba(height_map.long(), sizes.long(), int(height), method)
     if backend == "torch":
         return _stats_torch(height_map.long(), sizes.long(), int(height))
     raise ValueError(f"backend must be 'auto', 'torch' or 'numba', got {backend!r}")
@@ -341,12 +444,13 @@ def feasible_from_stats(stats: PlacementStats, sizes: Tensor, rule: str | Suppor
 
 def feasible_mask(
     height_map: Tensor, sizes: Tensor, height: int, rule: str | SupportRule = "paper",
-    backend: str = "auto",
+    backend: str = "auto", method: str = "auto",
 ) -> Tensor:
     """Feasibility of every candidate size at every FLB position: ``[N, M, W, L]`` bool.
 
     Feasible = inside the walls, under the ceiling, and stable under ``rule``
-    (or resting on the floor).
+    (or resting on the floor). ``method`` picks the numba kernel (see
+    :func:`placement_stats`); the result never depends on it.
     """
     if backend == "auto":
         backend = "numba" if (height_map.device.type == "cpu" and numba_available()) else "torch"
@@ -354,11 +458,12 @@ def feasible_mask(
     if rule_id is not None and numba_available():  # fused fast path, same result
         N, W, L = height_map.shape
         mask = torch.empty((N, sizes.shape[1], W, L), dtype=torch.bool)
-        kernel = _mask_kernel_parallel if N >= PARALLEL_MIN_BATCH else _mask_kernel
-        kernel(height_map.long().contiguous().numpy(), sizes.long().contiguous().numpy(),
-               int(height), rule_id, mask.numpy())
+        sz = sizes.long().contiguous().numpy()
+        kernel = _kernel(sz, N, _mask_kernel, _mask_kernel_parallel, _mask_window_kernel,
+                         _mask_window_kernel_parallel, method)
+        kernel(height_map.long().contiguous().numpy(), sz, int(height), rule_id, mask.numpy())
         return mask
-    stats = placement_stats(height_map, sizes, height, backend)
+    stats = placement_stats(height_map, sizes, height, backend, method)
     return feasible_from_stats(stats, sizes, rule)
 
 

@@ -93,7 +93,8 @@ class PackingEnv(EnvBase):
         generator: ``"rs"``, ``"cut1"`` or ``"cut2"``, used when ``sequences`` is None.
         seed: seed of the generator stream. ``rand_action`` samples the action spec
             (its mask is the latest output's ``action_mask``) with torch's global RNG.
-        size_range: ``(min, max)`` item side for generators.
+        size_range: ``(min, max)`` item side for generators, in cells (ints) or as
+            fractions of the bin (floats); ``None``: (2, 5) at 10 scaled to the bin.
         sequence_length: items per RS sequence for the generator.
         invalid_action: ``"raise"`` (a ``ValueError`` naming row and action) or
             ``"terminate"`` (the row ends, state kept, reward 0).
@@ -117,7 +118,7 @@ class PackingEnv(EnvBase):
         sequences: Sequence | Tensor | str | os.PathLike | None = None,
         generator: str | None = None,
         seed: int = 0,
-        size_range: Sequence[int] = (2, 5),
+        size_range: Sequence[int] | Sequence[float] | None = None,
         sequence_length: int = 100,
         invalid_action: str = "raise",
         backend: str = "auto",
@@ -154,7 +155,7 @@ class PackingEnv(EnvBase):
         if sequences is not None:
             self.source: ItemSource = SequenceSource(sequences, bin_size)
         else:
-            self.source = GeneratorSource(generator or "rs", seed, bin_size, tuple(size_range),
+            self.source = GeneratorSource(generator or "rs", seed, bin_size, size_range,
                                           sequence_length)
         self.num_actions = core.num_actions(bin_size, self.buffer_size, self.rotations)
         self._make_specs()

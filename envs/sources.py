@@ -29,6 +29,7 @@ from rlpack.data import (
     load_sequences,
     max_sequence_length,
     pad_sequences,
+    resolve_size_range,
     validate_sequences,
 )
 
@@ -139,18 +140,20 @@ class GeneratorSource(ItemSource):
         name: generator name, see :data:`rlpack.data.GENERATORS`.
         seed: the stream's seed; sequence ``i`` depends only on ``(seed, i)``.
         bin_size: bin ``(W, L, H)`` the sequences are cut from / sized for.
-        size_range: ``(min, max)`` item side, inclusive.
+        size_range: ``(min, max)`` item side, inclusive, in cells or as fractions of the
+            bin; ``None`` scales (2, 5) at 10 to the bin (:func:`rlpack.data.resolve_size_range`).
         length: items per RS sequence.
     """
 
     def __init__(self, name: str, seed: int, bin_size: tuple[int, int, int],
-                 size_range: tuple[int, int] = (2, 5), length: int = 100):
+                 size_range: tuple[int, int] | tuple[float, float] | None = None, length: int = 100):
         super().__init__()
         if name not in GENERATORS:
             raise ValueError(f"unknown generator {name!r}; known: {sorted(GENERATORS)}")
         self.name = name
         self.seed = seed
-        self.kwargs = dict(seed=seed, bin_size=tuple(bin_size), size_range=tuple(size_range))
+        size_range = resolve_size_range(size_range, bin_size)  # in cells, read by the planner
+        self.kwargs = dict(seed=seed, bin_size=tuple(bin_size), size_range=size_range)
         if name == "rs":
             self.kwargs["length"] = length
         self.max_length = max_sequence_length(name, tuple(bin_size), tuple(size_range), length)

@@ -43,6 +43,7 @@ from rlpack.data.generators import (
     generate_rs,
     make_sequences,
     max_sequence_length,
+    resolve_size_range,
 )
 from rlpack.data.io import (
     ZHAO_FILES,
@@ -71,6 +72,7 @@ __all__ = [
     "pad_sequences",
     "plan_in_cm",
     "read_boxes",
+    "resolve_size_range",
     "save_sequences",
     "to_grid",
     "validate_sequences",

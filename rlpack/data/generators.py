@@ -7,8 +7,14 @@ order, in parallel, or one at a time, and always come out the same.
 Items are ``[w, l, h]``: the size along x, y, z in grid cells. A sequence is a
 ``torch.LongTensor`` of shape ``[T, 3]``.
 
+Item sides scale with the bin (:func:`resolve_size_range`): ``size_range=None`` (the
+default) is :data:`DEFAULT_SIZE_FRACTION` ``(0.2, 0.5)`` of the bin's smallest side,
+rounded half up: ``(2, 5)`` at 10 (the published sets, so 10x10x10 sequences are
+unchanged), ``(4, 10)`` at 20, ``(6, 16)`` at 32, ``(20, 50)`` at 100. Floats are
+fractions of that side, ints are cells.
+
 * **RS**: sizes drawn i.i.d. and uniformly from the integer types
-  ``{min..max}^3`` (64 types for the default ``size_range=(2, 5)``).
+  ``{min..max}^3`` (64 types for ``size_range=(2, 5)``).
 * **CUT-1**: the bin is cut into items (:func:`cut_bin`); items are sorted by the z of
   their front-left-bottom (FLB) corner, ties in random order.
 * **CUT-2**: the same cut; items come in a random order that respects stacking
@@ -38,10 +44,14 @@ __all__ = [
     "generate_rs",
     "make_sequences",
     "max_sequence_length",
+    "resolve_size_range",
 ]
 
 DEFAULT_BIN_SIZE: tuple[int, int, int] = (10, 10, 10)
 DEFAULT_SIZE_RANGE: tuple[int, int] = (2, 5)
+#: the default item sides as fractions of the bin's smallest side: (2, 5) at 10
+DEFAULT_SIZE_FRACTION: tuple[float, float] = (0.2, 0.5)
+SizeRange = Sequence[int] | Sequence[float] | None
 
 
 # --------------------------------------------------------------------------- checks
@@ -52,7 +62,44 @@ def _check_bin_size(bin_size: Sequence[int]) -> tuple[int, int, int]:
     return dims  # type: ignore[return-value]
 
 
-def _check_size_range(size_range: Sequence[int], bin_size: tuple[int, int, int]) -> tuple[int, int]:
+def resolve_size_range(size_range: SizeRange, bin_size: Sequence[int]) -> tuple[int, int]:
+    """Item side range ``(min, max)`` in cells for a bin.
+
+    Args:
+        size_range: ``None`` (:data:`DEFAULT_SIZE_FRACTION` of the bin), two floats
+            (fractions of the bin's smallest side) or two ints (cells).
+        bin_size: ``(W, L, H)`` in cells.
+
+    Returns:
+        ``(min, max)`` in cells; a fraction is rounded half up and at least 1.
+
+    Raises:
+        ValueError: not two values, a fraction outside ``(0, 1]``, or ints and floats mixed.
+
+    Examples:
+        >>> resolve_size_range(None, (10, 10, 10)), resolve_size_range(None, (20, 20, 20))
+        ((2, 5), (4, 10))
+        >>> resolve_size_range((0.1, 0.25), (60, 40, 50)), resolve_size_range((3, 7), (60, 40, 50))
+        ((4, 10), (3, 7))
+    """
+    if size_range is None:
+        size_range = DEFAULT_SIZE_FRACTION
+    if len(size_range) != 2:
+        raise ValueError(f"size_range must be (min, max), got {tuple(size_range)}")
+    floats = [isinstance(v, float) for v in size_range]
+    if not any(floats):
+        return int(size_range[0]), int(size_range[1])
+    if not all(floats):
+        raise ValueError(f"size_range mixes cells (int) and fractions (float): {tuple(size_range)}")
+    if not all(0.0 < v <= 1.0 for v in size_range):
+        raise ValueError(f"size_range fractions must lie in (0, 1], got {tuple(size_range)}")
+    side = min(int(d) for d in bin_size)
+    lo, hi = (max(1, int(np.floor(v * side + 0.5))) for v in size_range)
+    return lo, hi
+
+
+def _check_size_range(size_range: SizeRange, bin_size: tuple[int, int, int]) -> tuple[int, int]:
+    size_range = resolve_size_range(size_range, bin_size)
     if len(size_range) != 2:
         raise ValueError(f"size_range must be (min, max), got {tuple(size_range)}")
     lo, hi = int(size_range[0]), int(size_range[1])
@@ -92,7 +139,7 @@ def _cut_positions(n: int, lo: int, hi: int) -> list[int]:
 def cut_bin(
     rng: np.random.Generator,
     bin_size: Sequence[int] = DEFAULT_BIN_SIZE,
-    size_range: Sequence[int] = DEFAULT_SIZE_RANGE,
+    size_range: SizeRange = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Cut the bin into items whose sizes all lie in ``size_range`` (cutting stock).
 
@@ -113,7 +160,8 @@ def cut_bin(
     Args:
         rng: Source of randomness.
         bin_size: ``(W, L, H)`` of the bin in cells.
-        size_range: ``(min, max)`` item side length in cells.
+        size_range: ``(min, max)`` item side (see :func:`resolve_size_range`; ``None``:
+            scaled to the bin).
 
     Returns:
         ``(sizes, positions)``, both ``LongTensor[T, 3]``: item sizes ``[w, l, h]`` and
@@ -202,7 +250,7 @@ def _ordered_cut(
     index: int,
     seed: int,
     bin_size: Sequence[int],
-    size_range: Sequence[int],
+    size_range: SizeRange,
     order_fn: Callable[[np.random.Generator, np.ndarray, np.ndarray], np.ndarray],
     return_positions: bool,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
@@ -219,7 +267,7 @@ def generate_rs(
     *,
     seed: int = 0,
     bin_size: Sequence[int] = DEFAULT_BIN_SIZE,
-    size_range: Sequence[int] = DEFAULT_SIZE_RANGE,
+    size_range: SizeRange = None,
     length: int = 100,
 ) -> torch.Tensor:
     """RS sequence ``index``: ``length`` sizes i.i.d. uniform over ``{min..max}^3``.
@@ -228,7 +276,7 @@ def generate_rs(
         index: Sequence number (>= 0).
         seed: Generator seed (>= 0).
         bin_size: ``(W, L, H)``; only used to check ``size_range``.
-        size_range: ``(min, max)`` item side length.
+        size_range: ``(min, max)`` item side (see :func:`resolve_size_range`).
         length: Number of items.
 
     Returns:
@@ -250,7 +298,7 @@ def generate_cut1(
     *,
     seed: int = 0,
     bin_size: Sequence[int] = DEFAULT_BIN_SIZE,
-    size_range: Sequence[int] = DEFAULT_SIZE_RANGE,
+    size_range: SizeRange = None,
     return_positions: bool = False,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """CUT-1 sequence ``index``: a cut of the bin, sorted by FLB z (ties random).
@@ -259,7 +307,7 @@ def generate_cut1(
         index: Sequence number (>= 0).
         seed: Generator seed (>= 0).
         bin_size: ``(W, L, H)`` of the bin.
-        size_range: ``(min, max)`` item side length.
+        size_range: ``(min, max)`` item side (see :func:`resolve_size_range`).
         return_positions: Also return the items' FLB corners (a 100% packing).
 
     Returns:
@@ -278,7 +326,7 @@ def generate_cut2(
     *,
     seed: int = 0,
     bin_size: Sequence[int] = DEFAULT_BIN_SIZE,
-    size_range: Sequence[int] = DEFAULT_SIZE_RANGE,
+    size_range: SizeRange = None,
     return_positions: bool = False,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """CUT-2 sequence ``index``: a cut of the bin in a random stacking-dependency order.
@@ -291,7 +339,7 @@ def generate_cut2(
         index: Sequence number (>= 0).
         seed: Generator seed (>= 0).
         bin_size: ``(W, L, H)`` of the bin.
-        size_range: ``(min, max)`` item side length.
+        size_range: ``(min, max)`` item side (see :func:`resolve_size_range`).
         return_positions: Also return the items' FLB corners (a 100% packing).
 
     Returns:
@@ -323,7 +371,7 @@ def make_sequences(
     first: int = 0,
     seed: int = 0,
     bin_size: Sequence[int] = DEFAULT_BIN_SIZE,
-    size_range: Sequence[int] = DEFAULT_SIZE_RANGE,
+    size_range: SizeRange = None,
     length: int = 100,
 ) -> list[torch.Tensor]:
     """Sequences ``first .. first + num - 1`` of generator ``name``.
@@ -334,7 +382,7 @@ def make_sequences(
         first: Index of the first sequence.
         seed: Generator seed.
         bin_size: ``(W, L, H)`` of the bin.
-        size_range: ``(min, max)`` item side length.
+        size_range: ``(min, max)`` item side (see :func:`resolve_size_range`).
         length: Items per sequence (``"rs"`` only; CUT lengths follow from the cut).
 
     Returns:
@@ -357,7 +405,7 @@ def make_sequences(
 def max_sequence_length(
     name: str,
     bin_size: Sequence[int] = DEFAULT_BIN_SIZE,
-    size_range: Sequence[int] = DEFAULT_SIZE_RANGE,
+    size_range: SizeRange = None,
     length: int = 100,
 ) -> int:
     """Upper bound on the length of any sequence of generator ``name`` (for padding).

@@ -8,6 +8,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
+from rlpack.data.generators import resolve_size_range
 from rlpack.envs import core
 from rlpack.envs.rules import SupportRule
 from rlpack.heuristics.base import Heuristic
@@ -47,17 +48,21 @@ class BestScore(Heuristic):
     Args:
         weights: overrides of :attr:`default_weights` (unknown names are an error).
         top_k: candidates kept for stage 2.
-        size_range: ``(min, max)`` item side the capacity counts.
+        size_range: ``(min, max)`` item side the capacity counts (cells or fractions of
+            the bin, :func:`rlpack.data.resolve_size_range`); ``None``: the generators'
+            default for this bin, ``(2, 5)`` at 10. The capacity counts at most
+            :attr:`capacity_sides` evenly spaced sides per axis (all of ``2..5``).
     """
 
     name = "best"
+    capacity_sides = 4  # side lengths per axis the capacity counts (scale-free: 2..5 at 10)
     default_weights = {"z": 1.0, "gap": 1.0, "contact": 1.0, "volume": 0.5, "flush": 0.5,
                        "capacity": 5.0, "wells": 1.0, "buffer_fit": 5.0}
 
     def __init__(self, bin_size: Sequence[int] = (10, 10, 10), rotations: int = 0,
                  backend: str = "auto", rules: str | SupportRule = "paper",
                  weights: dict[str, float] | None = None, top_k: int = 16,
-                 size_range: Sequence[int] = (2, 5)):
+                 size_range: Sequence[int] | Sequence[float] | None = None):
         super().__init__(bin_size, rotations, backend, rules)
         unknown = set(weights or {}) - set(self.default_weights)
         if unknown:
@@ -66,7 +71,7 @@ class BestScore(Heuristic):
         if int(top_k) < 1:
             raise ValueError(f"top_k must be >= 1, got {top_k!r}")
         self.top_k = int(top_k)
-        self.size_range = (int(size_range[0]), int(size_range[1]))
+        self.size_range = resolve_size_range(size_range, self.bin_size)
 
     def keys(self, f: PlacementFeatures) -> list[Tensor]:
         """Stage 1 only (the greedy score), with deepest-bottom-left tie-breaks."""
@@ -106,7 +111,8 @@ class BestScore(Heuristic):
         if K > 1 and (wt["capacity"] or wt["wells"] or wt["buffer_fit"]):
             after, slot = self._after(hm, f, candidates)  # [N * K, W, L], [N, K]
             if wt["capacity"]:
-                cap = capacity(after, H, self.rules, self.size_range, self.rotations, self.backend)
+                cap = capacity(after, H, self.rules, self.size_range, self.rotations, self.backend,
+                               sides=self.capacity_sides)
                 value = value - wt["capacity"] * cap.view(N, K).double()
             if wt["wells"]:
                 value = value + wt["wells"] * _well_volume(after, H).view(N, K) / (W * L)

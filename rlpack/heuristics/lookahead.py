@@ -156,7 +156,7 @@ def lowest_stable_rest(height_maps: Tensor, footprints: Tensor, height: int,
 
 def capacity(height_maps: Tensor, height: int, rule: str | SupportRule = "paper",
              size_range: Sequence[int] = (2, 5), rotations: int = 0,
-             backend: str = "auto") -> Tensor:
+             backend: str = "auto", sides: int | None = None) -> Tensor:
     """Fraction of the item types ``{lo..hi}^3`` that still have a stable placement.
 
     An item type ``(w, l, h)`` fits if, for one of its allowed orientations (see
@@ -170,12 +170,15 @@ def capacity(height_maps: Tensor, height: int, rule: str | SupportRule = "paper"
         size_range: ``(lo, hi)`` item side range.
         rotations: ``k``; orientations an item may take.
         backend: see :func:`lowest_stable_rest`.
+        sides: count at most this many side lengths per axis, evenly spaced from
+            ``lo`` to ``hi`` (rounded): large bins' wide ranges stay cheap, and
+            ``(2, 5)`` with ``sides=4`` is every type. ``None``: every side.
 
     Returns:
         ``[B]`` float32 in [0, 1].
     """
     footprints, pair_footprint, pair_height, incidence = _types(
-        int(size_range[0]), int(size_range[1]), int(rotations))
+        int(size_range[0]), int(size_range[1]), int(rotations), sides)
     rest = lowest_stable_rest(height_maps, footprints, height, rule, backend)  # [B, F]
     dev = rest.device
     # (footprint, height) pairs that fit, then a type fits if one of its orientations does
@@ -185,14 +188,17 @@ def capacity(height_maps: Tensor, height: int, rule: str | SupportRule = "paper"
 
 
 @lru_cache(maxsize=16)
-def _types(lo: int, hi: int, rotations: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """The item types ``{lo..hi}^3`` as (footprint, height) pairs.
+def _types(lo: int, hi: int, rotations: int, count: int | None = None
+           ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The item types ``{lo..hi}^3`` (at most ``count`` sides per axis) as (footprint, height) pairs.
 
     Returns the distinct footprints ``[F, 2]``, for each distinct oriented (footprint,
     height) pair its footprint index ``[U]`` and height ``[U]``, and the ``[U, T]``
     incidence of pairs in types (a type fits if any of its pairs does).
     """
     sides = torch.arange(lo, hi + 1)
+    if count is not None and len(sides) > count:
+        sides = torch.linspace(lo, hi, int(count), dtype=torch.float64).round().long().unique()
     oriented = core.orient(torch.cartesian_prod(sides, sides, sides), rotations)  # [T, k+1, 3]
     T = oriented.shape[0]
     footprints, which = torch.unique(oriented[..., :2].reshape(-1, 2), dim=0, return_inverse=True)
