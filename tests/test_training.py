@@ -28,6 +28,7 @@ class _Counter(Algorithm):
     """A stand-in algorithm: one parameter, one SGD step per iteration."""
 
     name = "counter"
+    fail_at = -1  # raise in this iteration (a crash after a checkpoint)
 
     def __init__(self, cfg: _Cfg):
         self.cfg = cfg
@@ -37,6 +38,8 @@ class _Counter(Algorithm):
 
     def iteration(self, index):
         time.sleep(self.cfg.sleep)
+        if index == self.fail_at:
+            raise RuntimeError("crash")
         self.opt.zero_grad()
         loss = (self.w - torch.randn(()) * 0.01) ** 2
         loss.backward()
@@ -132,7 +135,7 @@ def test_sigkill_then_resume_reaches_same_step_count(tmp_path):
     assert "STEPS 40" in finished.stdout
     assert load_checkpoint(ckpt)["iteration"] == 40
     loss_rows = (run / "csv" / "counter" / "scalars" / "loss.csv").read_text().splitlines()
-    assert {int(r.split(",")[0]) for r in loss_rows} == set(range(1, 41))
+    assert [int(r.split(",")[0]) for r in loss_rows] == list(range(1, 41))  # each step once
     assert json.loads((run / "config.json").read_text())["iterations"] == 40
 
 
@@ -143,3 +146,115 @@ def test_atomic_files_get_the_usual_mode(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert (tmp_path / "r.json").stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def _cfg(tmp_path, **kwargs) -> _Cfg:
+    base = dict(run_dir=str(tmp_path / "run"), iterations=4, checkpoint_every=2, eval_every=0,
+                wandb="disabled", progress=False)
+    return _Cfg(**{**base, **kwargs})
+
+
+class _Planted:
+    """Unpickling this runs code: it writes a marker file."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (pathlib.Path.write_text, (pathlib.Path(self.marker), "code ran"))
+
+
+def test_resume_never_runs_a_planted_pickle(tmp_path):
+    cfg = _cfg(tmp_path)
+    train(_Counter(cfg), cfg)
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    marker = tmp_path / "pwned"
+    state = torch.load(ckpt, weights_only=False)
+    state["algo"]["payload"] = _Planted(marker)
+    torch.save(state, ckpt)  # a file someone planted in the run folder
+    cfg.resume, cfg.iterations = True, 6
+    with pytest.raises(ValueError, match="weights_only=True"):
+        train(_Counter(cfg), cfg)
+    assert not marker.exists()
+    with pytest.raises(ValueError, match="weights_only"):
+        load_checkpoint(ckpt)
+    assert not marker.exists()
+
+
+def test_checkpoints_hold_only_safe_types(tmp_path):
+    cfg = _cfg(tmp_path)
+    train(_Counter(cfg), cfg)
+    assert torch.serialization.get_unsafe_globals_in_checkpoint(tmp_path / "run" / "checkpoint.pt") == []
+
+
+def test_stale_temp_files_are_removed_at_start(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    stale = run / ".checkpoint.pt.k3j_9x2a.tmp"  # what a kill during a checkpoint write leaves
+    stale.write_bytes(b"\0" * 1000)
+    keep = run / "notes.tmp"  # not one of rlpack's temporary files
+    keep.write_text("mine")
+    cfg = _cfg(tmp_path, iterations=1)
+    train(_Counter(cfg), cfg)
+    assert not stale.exists() and keep.exists()
+    assert ".checkpoint.pt.k3j_9x2a.tmp" in capsys.readouterr().err
+
+
+def test_resume_without_a_checkpoint_starts_fresh_and_says_so(tmp_path, capsys):
+    cfg = _cfg(tmp_path, resume=True)
+    algo = _Counter(cfg)
+    assert train(algo, cfg)["iteration"] == 4 and algo.steps == 4
+    assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_resume_after_a_crash_writes_no_csv_row_twice(tmp_path):
+    cfg = _cfg(tmp_path, iterations=6, checkpoint_every=3)
+    crashing = _Counter(cfg)
+    crashing.fail_at = 4  # iterations 0..3 logged (steps 1..4), checkpoint after step 3
+    with pytest.raises(RuntimeError, match="crash"):
+        train(crashing, cfg)
+    cfg2 = _cfg(tmp_path, iterations=6, checkpoint_every=3, resume=True)
+    rows = (tmp_path / "run" / "csv" / "counter" / "scalars" / "loss.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4]
+    train(_Counter(cfg2), cfg2)
+    rows = (tmp_path / "run" / "csv" / "counter" / "scalars" / "loss.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4, 5, 6]
+
+
+def test_resume_with_another_config_names_the_fields(tmp_path):
+    cfg = _cfg(tmp_path)
+    train(_Counter(cfg), cfg)
+    other = _cfg(tmp_path, resume=True, iterations=8, buffer_size=3, net_width=32, bin_size=(8, 8, 8))
+    with pytest.raises(ValueError, match=r"bin_size: \(10, 10, 10\) -> \(8, 8, 8\); buffer_size: 1 -> 3; "
+                                         r"net_width: 64 -> 32"):
+        train(_Counter(other), other)
+    ok = _cfg(tmp_path, resume=True, iterations=6, checkpoint_every=3, progress=False)  # run control only
+    assert train(_Counter(ok), ok)["iteration"] == 6
+
+
+def test_resume_of_another_algorithm_or_unfit_state_is_a_named_error(tmp_path):
+    cfg = _cfg(tmp_path)
+    train(_Counter(cfg), cfg)
+
+    class _Other(_Counter):
+        name = "other"
+
+    cfg.resume = True
+    with pytest.raises(ValueError, match="is a 'counter' run; this is 'other'"):
+        train(_Other(cfg), cfg)
+
+    class _Wider(_Counter):  # a state dict that does not fit, e.g. after a code change
+        def load_state_dict(self, state):
+            with torch.no_grad():
+                self.w.copy_(torch.zeros(3))
+
+    with pytest.raises(ValueError, match="does not fit this counter run: RuntimeError"):
+        train(_Wider(cfg), cfg)
+
+
+def test_run_dir_that_is_a_file_is_refused(tmp_path):
+    path = tmp_path / "file"
+    path.write_text("x")
+    cfg = _cfg(tmp_path, run_dir=str(path))
+    with pytest.raises(FileExistsError, match="is a file"):
+        train(_Counter(cfg), cfg)

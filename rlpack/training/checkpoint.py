@@ -1,7 +1,9 @@
 """Atomic checkpoints and RNG state capture, so a killed run resumes where it was.
 
 A checkpoint is one ``torch.save`` of a plain dict (networks, optimizer, schedule,
-replay buffer state, RNG states, counters, config). It is written to a temporary
+replay buffer state, RNG states, counters, config) of tensors, numbers and strings; it
+is read with ``torch.load(weights_only=True)`` (torchrl's replay segment trees and the
+numpy arrays inside them allowed), so a planted file cannot run code. It is written to a temporary
 file in the same folder, flushed to disk, then renamed over the old one, so a crash
 at any moment leaves either the old or the new checkpoint, never half of one.
 
@@ -31,29 +33,59 @@ def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> None:
     torch_save(state, path)
 
 
+def _safe_globals() -> list:
+    """What a checkpoint may hold besides tensors, numbers, strings and containers: numpy
+    arrays and dtypes (inside torchrl's prioritized-replay segment trees) and those trees."""
+    multiarray = getattr(np, "_core", None) or np.core  # numpy 2 / numpy 1
+    allowed = [multiarray.multiarray._reconstruct, np.ndarray, np.dtype]
+    allowed += sorted({type(np.dtype(t)) for t in (np.float32, np.float64, np.int64, np.int32,
+                                                   np.uint32, np.uint8, np.bool_)}, key=str)
+    try:
+        from torchrl import _torchrl
+
+        allowed += [getattr(_torchrl, name) for name in dir(_torchrl) if "SegmentTree" in name]
+    except ImportError:  # torchrl built without its C++ extension: no trees to load
+        pass
+    return allowed
+
+
+def safe_load(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> Any:
+    """``torch.load(path, weights_only=True)`` with :func:`_safe_globals` allowed: a file
+    that would run code (any other pickled global) is refused, never executed."""
+    with torch.serialization.safe_globals(_safe_globals()):
+        return torch.load(path, map_location=map_location, weights_only=True)
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save_checkpoint`.
+    """Read a checkpoint written by :func:`save_checkpoint`, with ``weights_only=True``.
 
     Raises:
         FileNotFoundError: naming the path, when it does not exist.
-        ValueError: naming the path, when the file is not a readable checkpoint.
+        ValueError: naming the path, when the file is not a readable checkpoint, or it
+            holds anything that would run code when unpickled.
     """
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     try:
-        # our own files; they hold numpy RNG states and configs, so not weights_only
-        state = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unpickling error means a corrupt file
-        raise ValueError(f"{path} is not a readable rlpack checkpoint ({type(exc).__name__}: {exc})") from exc
+        state = safe_load(path, map_location)
+    except Exception as exc:  # noqa: BLE001 - any unpickling error means a corrupt or foreign file
+        reason = (str(exc).splitlines() or [""])[0]
+        raise ValueError(f"{path} is not a readable rlpack checkpoint ({type(exc).__name__}: {reason}); "
+                         f"it is loaded with weights_only=True, so it may hold only tensors, numbers, "
+                         f"strings and containers of them") from exc
     if not isinstance(state, dict):
         raise ValueError(f"{path} is not an rlpack checkpoint (holds a {type(state).__name__}, not a dict)")
     return state
 
 
 def rng_state() -> dict[str, Any]:
-    """The global RNG states of python, numpy and torch (and CUDA where present)."""
-    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    """The global RNG states of python, numpy and torch (and CUDA where present), as
+    tensors, numbers and strings only (so the checkpoint loads with ``weights_only=True``)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    numpy_state = {"name": str(name), "keys": torch.from_numpy(keys.astype(np.int64)),
+                   "pos": int(pos), "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}
+    state = {"python": random.getstate(), "numpy": numpy_state, "torch": torch.get_rng_state()}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -61,8 +93,12 @@ def rng_state() -> dict[str, Any]:
 
 def set_rng_state(state: dict[str, Any]) -> None:
     """Restore what :func:`rng_state` captured."""
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    random.setstate(tuple(v if not isinstance(v, list) else tuple(v) for v in state["python"]))
+    numpy_state = state["numpy"]
+    if isinstance(numpy_state, dict):
+        numpy_state = (numpy_state["name"], numpy_state["keys"].numpy().astype(np.uint32),
+                       numpy_state["pos"], numpy_state["has_gauss"], numpy_state["cached_gaussian"])
+    np.random.set_state(numpy_state)
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])

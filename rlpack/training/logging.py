@@ -1,8 +1,10 @@
 """Run logs: TorchRL's CSV logger always, and wandb in offline mode by default.
 
 Both write under the run folder (``<run_dir>/csv/``, ``<run_dir>/wandb/``). CSV rows
-are appended, so a resumed run continues the same files; a row logged after the last
-checkpoint of a killed run appears twice, and readers keep the last value per step.
+are appended, so a resumed run continues the same files; the checkpoint records each
+CSV file's length (:func:`csv_sizes`) and a resume cuts the files back to it
+(:func:`truncate_csv`), so rows logged after the last checkpoint of a killed run are
+not written twice.
 
 Examples:
     >>> import tempfile
@@ -56,6 +58,33 @@ class RunLogger:
     def csv_dir(self) -> pathlib.Path:
         """Folder holding one ``<metric>.csv`` (``step,value`` rows) per metric."""
         return pathlib.Path(self.loggers[0].experiment.log_dir) / "scalars"
+
+
+def csv_sizes(run_dir: str | os.PathLike) -> dict[str, int]:
+    """Byte length of every CSV log file of a run, by path relative to ``run_dir``.
+
+    Examples:
+        >>> csv_sizes("/nonexistent")
+        {}
+    """
+    root = pathlib.Path(run_dir)
+    return {p.relative_to(root).as_posix(): p.stat().st_size for p in sorted(root.glob("csv/**/*.csv"))}
+
+
+def truncate_csv(run_dir: str | os.PathLike, sizes: dict[str, int]) -> int:
+    """Cut every CSV log file back to its length in ``sizes`` (files not in it to nothing).
+
+    Returns:
+        How many files were cut.
+    """
+    root, cut = pathlib.Path(run_dir), 0
+    for rel, now in csv_sizes(root).items():
+        keep = int(sizes.get(rel, 0))
+        if now > keep:
+            with open(root / rel, "r+b") as f:
+                f.truncate(keep)
+            cut += 1
+    return cut
 
 
 # ------------------------------------------------------------------ reading a run's logs

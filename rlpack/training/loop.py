@@ -16,6 +16,14 @@ An :class:`Algorithm` owns its env, networks, optimiser and replay; one call of
   (model selection on the run's own held-out sequences, never on a test set); its
   score is kept in the checkpoint, so a resumed run only replaces it when beaten.
 
+Resuming (``resume=True``, ``--resume``): with no ``checkpoint.pt`` in the run folder
+the run starts fresh and says so (so a job script may always pass ``--resume``). The
+checkpoint is read with ``weights_only=True``; its config must match the current one
+except the run-control fields (:data:`MAY_CHANGE_ON_RESUME`), else a ``ValueError``
+lists the differing fields; CSV logs are cut back to their length at the checkpoint,
+so no row appears twice. Temporary files that a kill during a write left in the run
+folder (``.NAME.*.tmp``) are removed at the start.
+
 Examples:
     >>> # an Algorithm subclass implements iteration / state_dict / load_state_dict /
     >>> # evaluate / export_network; then
@@ -27,6 +35,8 @@ from __future__ import annotations
 import abc
 import json
 import pathlib
+import re
+import sys
 import time
 from typing import Any
 
@@ -34,7 +44,15 @@ from tqdm import tqdm
 
 from .checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from .config import CommonConfig, to_dict
-from .logging import RunLogger
+from .logging import RunLogger, csv_sizes, truncate_csv
+
+#: config fields a resumed run may change (how long and where it runs, how it reports);
+#: any other difference from the checkpoint's config is an error
+MAY_CHANGE_ON_RESUME = frozenset({
+    "iterations", "resume", "progress", "wandb", "run_dir", "checkpoint_every", "eval_every",
+    "device", "threads", "workers",
+})
+_TEMP_FILE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")  # rlpack.atomic's temporary files
 
 
 class Algorithm(abc.ABC):
@@ -81,10 +99,15 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
 
     Raises:
         FileExistsError: when ``run_dir`` already holds a checkpoint and ``resume``
-            is off (so no finished work is overwritten by accident).
+            is off (so no finished work is overwritten by accident), or is a file.
+        ValueError: the checkpoint cannot be read safely, or was written with another
+            algorithm or config (the message lists the fields).
     """
     run_dir = pathlib.Path(cfg.run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise FileExistsError(f"run_dir {run_dir} is a file, not a folder: choose another --run-dir")
     run_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_temp_files(run_dir)
     ckpt = run_dir / "checkpoint.pt"
     start, best = 0, float("-inf")
     if ckpt.exists():
@@ -92,16 +115,26 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
             raise FileExistsError(f"{ckpt} exists: pass --resume to continue that run, "
                                   f"or choose another --run-dir")
         state = load_checkpoint(ckpt, map_location=cfg.device)
-        algo.load_state_dict(state["algo"])
+        check_resume_config(state, algo.name, to_dict(cfg), ckpt)
+        try:
+            algo.load_state_dict(state["algo"])
+        except (KeyError, RuntimeError, ValueError, TypeError) as err:
+            raise ValueError(f"{ckpt} does not fit this {algo.name} run: {type(err).__name__}: "
+                             f"{(str(err).splitlines() or [''])[0]}") from err
         set_rng_state(state["rng"])
         start = int(state["iteration"])
         best = float(state.get("best_eval", best))
+        if "csv_sizes" in state:
+            truncate_csv(run_dir, state["csv_sizes"])
+    elif cfg.resume:
+        print(f"--resume: no checkpoint in {run_dir}, starting a new run", file=sys.stderr, flush=True)
     (run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
     logger = RunLogger(run_dir, algo.name, cfg.wandb, to_dict(cfg))
 
     def checkpoint(done: int) -> None:
         save_checkpoint(ckpt, {"algo": algo.state_dict(), "rng": rng_state(), "iteration": done,
-                               "config": to_dict(cfg), "algorithm": algo.name, "best_eval": best})
+                               "config": to_dict(cfg), "algorithm": algo.name, "best_eval": best,
+                               "csv_sizes": csv_sizes(run_dir)})
         algo.export_network(run_dir / "network.pt")
 
     metrics: dict[str, Any] = {}
@@ -126,3 +159,42 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
         checkpoint(start)
     metrics["iteration"] = max(start, cfg.iterations)
     return metrics
+
+
+def remove_stale_temp_files(run_dir: pathlib.Path) -> list[pathlib.Path]:
+    """Delete the temporary files (``.NAME.XXXX.tmp``) that a kill during an atomic write
+    left in ``run_dir``, saying so; returns them."""
+    stale = sorted(p for p in run_dir.iterdir() if p.is_file() and _TEMP_FILE.match(p.name))
+    for path in stale:
+        path.unlink(missing_ok=True)
+    if stale:
+        print(f"removed {len(stale)} unfinished temporary file(s) of an interrupted write in {run_dir}: "
+              f"{[p.name for p in stale]}", file=sys.stderr, flush=True)
+    return stale
+
+
+def check_resume_config(state: dict[str, Any], algorithm: str, config: dict[str, Any],
+                        path: pathlib.Path) -> None:
+    """Refuse to resume a checkpoint of another algorithm or config.
+
+    Raises:
+        ValueError: naming the algorithms, or listing every differing field as
+            ``field: checkpoint value -> current value`` (fields in
+            :data:`MAY_CHANGE_ON_RESUME` may differ).
+    """
+    saved_algo = state.get("algorithm")
+    if saved_algo is not None and saved_algo != algorithm:
+        raise ValueError(f"{path} is a {saved_algo!r} run; this is {algorithm!r}: choose another --run-dir")
+    saved = state.get("config") or {}
+
+    def same(a: Any, b: Any) -> bool:
+        norm = lambda v: list(v) if isinstance(v, (list, tuple)) else v  # noqa: E731
+        return norm(a) == norm(b)
+
+    # fields only one side knows (added or dropped by a code change) cannot be compared
+    differ = [f"{k}: {saved[k]!r} -> {config[k]!r}" for k in sorted(set(saved) & set(config))
+              if k not in MAY_CHANGE_ON_RESUME and not same(saved[k], config[k])]
+    if differ:
+        raise ValueError(f"{path} was written with another config; differing fields (checkpoint -> "
+                         f"now): {'; '.join(differ)}. Resume with the checkpoint's settings (only "
+                         f"{sorted(MAY_CHANGE_ON_RESUME)} may change) or choose another --run-dir")
