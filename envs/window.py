@@ -21,7 +21,7 @@ Examples:
     >>> hm = np.array([[0, 2, 2], [1, 2, 0]], dtype=np.int64)
     >>> top, count = window_max_count(hm, 2, 2)
     >>> top.tolist(), count.tolist()
-    ([[2, 2], [0, 0]], [[2, 3], [0, 0]])
+    ([[2, 2, 0], [0, 0, 0]], [[2, 3, 0], [0, 0, 0]])
 """
 
 from __future__ import annotations

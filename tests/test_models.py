@@ -10,7 +10,9 @@ from rlpack.envs import PackingEnv, core
 from rlpack.models import (CheckpointError, EnvShape, NetConfig, NetworkPolicy, PackingNet,
                            from_env, load_checkpoint, load_network, make_actor_critic,
                            make_policy_value, masked_distribution, masked_logits,
-                           observation_planes, parameter_count, save_checkpoint)
+                           ValueHeadBoundError, observation_planes, parameter_count,
+                           save_checkpoint)
+from rlpack.policies import make_policy
 
 CASES = [  # (W, L, b, k, n)
     (4, 4, 1, 0, 0),
@@ -251,3 +253,74 @@ def test_float64_and_device_of_parameters():
     net = PackingNet(EnvShape((4, 4, 4)), "tiny").double()
     logits, value = net(torch.zeros(2, 4, 4, dtype=torch.long), torch.ones(2, 1, 3))
     assert logits.dtype == value.dtype == torch.float64
+
+
+# ------------------------------------------------------------ any bin size (issue 18)
+SIZES = [(10, 10, 10), (20, 20, 20), (13, 27, 17)]
+
+
+def _feasible_steps(net, bin_size, b=1, k=0, steps=4):
+    """Greedy actions of ``net`` in an env of ``bin_size`` are feasible for a few steps."""
+    env = PackingEnv(batch_size=3, bin_size=bin_size, buffer_size=b, rotations=k, generator="cut2")
+    policy = NetworkPolicy(net)
+    td = env.reset()
+    for _ in range(steps):
+        td = policy(td)
+        live = ~td["done"].reshape(-1)
+        assert td["action_mask"].gather(1, td["action"][:, None])[live].all()
+        td = env.step(td)["next"]
+
+
+def test_pooled_value_head_runs_and_acts_on_three_sizes():
+    net = PackingNet(EnvShape((8, 8, 8), buffer_size=2, rotations=1),
+                     NetConfig.preset("tiny", value_head="pooled"))
+    for size in SIZES:
+        moved = net.at_bin_size(size)
+        W, L, _ = size
+        logits, value = moved(torch.zeros(2, W, L, dtype=torch.long), torch.ones(2, 2, 3))
+        assert logits.shape == (2, 2 * 2 * W * L) and value.shape == (2, 1)
+        assert not any("value_head.weight" in k and v.shape[-1] != 8
+                       for k, v in moved.state_dict().items())
+        _feasible_steps(moved, size, b=2, k=1)
+
+
+def test_moving_keeps_the_weights_and_the_precision():
+    net = PackingNet(EnvShape((6, 6, 6)), NetConfig.preset("tiny", value_head="pooled"))
+    same = net.at_bin_size((6, 6, 6))
+    hm, buf = torch.randint(0, 6, (3, 6, 6)), torch.randint(1, 4, (3, 1, 3))
+    for a, b in zip(net(hm, buf), same(hm, buf)):
+        assert torch.equal(a, b)
+    assert net.set_precision(torch.bfloat16).at_bin_size((9, 9, 9)).compute_dtype == torch.bfloat16
+
+
+def test_default_value_head_is_the_linear_one_and_committed_networks_load():
+    assert NetConfig().value_head == "linear"
+    with pytest.raises(ValueError, match="value_head"):
+        NetConfig(value_head="mean")
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results"
+    for path in sorted(root.rglob("*.pt")):
+        net = load_network(path)  # unchanged: no value_head entry means "linear"
+        assert net.config.value_head == "linear"
+        W, L, _ = net.shape.bin_size
+        assert net.value_head.in_features == net.config.width * W * L
+
+
+def test_a_10x10_network_acts_at_other_sizes_with_its_policy_only(tmp_path):
+    net = PackingNet(EnvShape((10, 10, 10)), "tiny")  # linear value head, as the committed nets
+    path = save_checkpoint(tmp_path / "net.pt", net)
+    for size in SIZES:
+        moved = load_network(path, bin_size=size)
+        _feasible_steps(moved, size)
+        W, L, _ = size
+        if size == (10, 10, 10):
+            assert moved.state_value(torch.zeros(W, L), torch.ones(1, 3)).shape == (1,)
+            continue
+        with pytest.raises(ValueHeadBoundError, match="10x10 cells it was trained on"):
+            moved.state_value(torch.zeros(W, L), torch.ones(1, 3))
+        with pytest.raises(CheckpointError, match="policy only"):
+            save_checkpoint(tmp_path / "moved.pt", moved)
+    env = PackingEnv(batch_size=2, bin_size=(20, 20, 20), generator="rs")
+    policy = make_policy("network", env, checkpoint=str(path))  # the registry moves it
+    assert policy.net.shape.bin_size == (20, 20, 20)

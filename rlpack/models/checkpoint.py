@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import torch
 
@@ -54,6 +54,10 @@ def network_payload(net: PackingNet) -> dict:
         >>> sorted(network_payload(PackingNet(EnvShape((4, 4, 4)), "tiny")))
         ['env_shape', 'net_config', 'state_dict']
     """
+    if net.value_head is None:
+        raise CheckpointError(f"this network was moved from {net.value_bin} to {net.shape.bin_size} "
+                              f"for its policy only (its linear value head stayed behind); save "
+                              f"the original network instead")
     return {
         "net_config": net.config.to_dict(),
         "env_shape": net.shape.to_dict(),
@@ -136,8 +140,17 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
 
 
 def load_network(path: str | os.PathLike, device: str | torch.device = "cpu",
-                 weights_only: bool = True) -> PackingNet:
+                 weights_only: bool = True, bin_size: Sequence[int] | None = None) -> PackingNet:
     """The network stored in a checkpoint, in eval mode on ``device``.
+
+    Args:
+        path: a file written by :func:`save_checkpoint`.
+        device: where the network goes.
+        weights_only: see :func:`load_checkpoint`.
+        bin_size: act on this ``(W, L, H)`` instead of the training bin
+            (:meth:`PackingNet.at_bin_size`: the policy always moves; a linear value
+            head does not, and the moved network's ``state_value`` then raises
+            :class:`~rlpack.models.cnn.ValueHeadBoundError`). None: the training bin.
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -145,6 +158,9 @@ def load_network(path: str | os.PathLike, device: str | torch.device = "cpu",
     """
     data = load_checkpoint(path, "cpu", weights_only)
     try:
-        return network_from_payload(data["network"], device)
+        net = network_from_payload(data["network"], device)
     except CheckpointError as err:
         raise CheckpointError(f"{str(path)!r}: {err}") from err
+    if bin_size is not None and tuple(int(s) for s in bin_size) != net.shape.bin_size:
+        net = net.at_bin_size(bin_size)
+    return net

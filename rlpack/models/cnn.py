@@ -9,6 +9,15 @@ happens outside the network (see :mod:`rlpack.models.modules`). The value head
 flattens its trunk's output into a linear layer to one number, squashed by tanh to
 [-1, 1] (the paper's z) unless ``value_tanh=False`` (unbounded returns, PPO/A2C).
 
+Bin sizes: the trunks and the policy head are convolutions, so their weights act on
+any ``W x L``; :meth:`PackingNet.at_bin_size` (``load_network(path, bin_size=...)``)
+moves a network to another bin. The default value head (``value_head="linear"``, a
+layer over ``width*W*L`` features) is bound to its training bin: a moved network
+keeps its policy and refuses :meth:`~PackingNet.state_value` by name
+(:class:`ValueHeadBoundError`). ``value_head="pooled"`` averages the trunk's
+features over the cells before one ``width -> 1`` layer: no layer depends on the
+bin, so the whole network moves.
+
 :class:`PackingNet` holds both parts. ``shared_trunk=False`` (default) gives the
 paper's two independent networks in one module; ``shared_trunk=True`` gives the
 usual actor-critic with one trunk and two heads.
@@ -38,6 +47,14 @@ from rlpack.envs import core
 from .features import num_channels, observation_planes
 
 
+#: value heads of :class:`NetConfig`: bound to the bin size, or pooled over the cells
+VALUE_HEADS = ("linear", "pooled")
+
+
+class ValueHeadBoundError(ValueError):
+    """A network moved to another bin size was asked for a value its linear head cannot give."""
+
+
 @dataclass(frozen=True)
 class NetConfig:
     """Network hyper-parameters (the env's shapes live in :class:`EnvShape`).
@@ -49,10 +66,13 @@ class NetConfig:
             paper's two independent networks.
         value_tanh: squash the value to [-1, 1] with tanh (paper); False for an
             unbounded value (returns of PPO/A2C/ACKTR).
+        value_head: ``"linear"`` (paper; a layer over every cell's features, bound
+            to the bin size) or ``"pooled"`` (features averaged over the cells, then
+            a ``width -> 1`` layer: the whole network runs at any bin size).
 
     Examples:
         >>> NetConfig.preset("paper")
-        NetConfig(width=128, depth=6, shared_trunk=False, value_tanh=True)
+        NetConfig(width=128, depth=6, shared_trunk=False, value_tanh=True, value_head='linear')
         >>> NetConfig.preset("small", shared_trunk=True).shared_trunk
         True
     """
@@ -61,11 +81,15 @@ class NetConfig:
     depth: int = 4
     shared_trunk: bool = False
     value_tanh: bool = True
+    value_head: str = "linear"
 
     def __post_init__(self) -> None:
         if int(self.width) < 1 or int(self.depth) < 1:
             raise ValueError(f"NetConfig width and depth must be >= 1, got width={self.width!r} "
                              f"depth={self.depth!r}")
+        if self.value_head not in VALUE_HEADS:
+            raise ValueError(f"NetConfig value_head must be one of {VALUE_HEADS}, got "
+                             f"{self.value_head!r}")
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "NetConfig":
@@ -197,8 +221,38 @@ class PackingNet(nn.Module):
         self.value_trunk = None if self.config.shared_trunk else conv_trunk(
             shape.in_channels, width, depth)
         self.policy_head = nn.Conv2d(width, shape.action_channels, 1)
-        self.value_head = nn.Linear(width * W * L, 1)
+        pooled = self.config.value_head == "pooled"
+        self.value_head: nn.Linear | None = nn.Linear(width if pooled else width * W * L, 1)
+        self.value_bin: tuple[int, int, int] | None = None  # set when a bound head was dropped
         self.compute_dtype: torch.dtype | None = None  # set_precision; not saved with the weights
+
+    # ------------------------------------------------------------- bin size
+    def at_bin_size(self, bin_size: Sequence[int]) -> "PackingNet":
+        """This network's weights acting on another bin ``(W, L, H)`` (a new module).
+
+        Trunks and policy head are convolutions and move unchanged; a pooled value
+        head moves too. A linear value head is bound to ``W*L`` of the training bin:
+        the moved network keeps the policy only and its :meth:`state_value` raises
+        :class:`ValueHeadBoundError` (policy-only use: greedy acting, search priors
+        and policy rollouts). Its precision setting is kept.
+
+        Examples:
+            >>> net = PackingNet(EnvShape((4, 4, 4)), NetConfig.preset("tiny", value_head="pooled"))
+            >>> big = net.at_bin_size((9, 7, 8))
+            >>> big.policy_logits(torch.zeros(9, 7), torch.ones(1, 3)).shape, big.value_head is not None
+            (torch.Size([63]), True)
+        """
+        shape = dataclasses.replace(self.shape, bin_size=tuple(int(s) for s in bin_size))
+        moved = PackingNet(shape, self.config)
+        state = self.state_dict()
+        bound = self.config.value_head == "linear" and shape.bin_size[:2] != self.shape.bin_size[:2]
+        if bound or self.value_head is None:
+            moved.value_head = None
+            moved.value_bin = self.value_bin or self.shape.bin_size
+            state = {k: v for k, v in state.items() if not k.startswith("value_head.")}
+        moved.load_state_dict(state)
+        device = next(self.parameters()).device
+        return moved.to(device).train(self.training).set_precision(self.compute_dtype)
 
     # ------------------------------------------------------------- precision
     def set_precision(self, dtype: torch.dtype | None) -> "PackingNet":
@@ -236,7 +290,8 @@ class PackingNet(nn.Module):
     def value_parameters(self) -> Iterator[nn.Parameter]:
         """Parameters the value depends on (the trunk too, when shared)."""
         yield from (self.value_trunk or self.policy_trunk).parameters()
-        yield from self.value_head.parameters()
+        if self.value_head is not None:
+            yield from self.value_head.parameters()
 
     # --------------------------------------------------------------- forward
     def planes(self, height_map: Tensor, buffer: Tensor,
@@ -265,7 +320,15 @@ class PackingNet(nn.Module):
         return self.policy_head(features).flatten(1).reshape(*batch, self.shape.num_actions)
 
     def _value(self, features: Tensor, batch: torch.Size) -> Tensor:
-        v = self.value_head(features.flatten(1))
+        if self.value_head is None:
+            W, L, _ = self.value_bin
+            raise ValueHeadBoundError(
+                f"this network's value head is a linear layer over the {W}x{L} cells it was "
+                f"trained on; moved to {self.shape.bin_size[0]}x{self.shape.bin_size[1]} it "
+                f"acts with its policy only (train with NetConfig(value_head='pooled') for a "
+                f"value at any bin size)")
+        pooled = self.config.value_head == "pooled"
+        v = self.value_head(features.mean(dim=(-2, -1)) if pooled else features.flatten(1))
         if self.config.value_tanh:
             v = torch.tanh(v)
         return v.reshape(*batch, 1)
@@ -323,5 +386,5 @@ def parameter_count(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-__all__: Sequence[str] = ("EnvShape", "NetConfig", "PRESETS", "PackingNet", "conv_trunk",
-                          "from_env", "parameter_count")
+__all__: Sequence[str] = ("EnvShape", "NetConfig", "PRESETS", "PackingNet", "VALUE_HEADS",
+                          "ValueHeadBoundError", "conv_trunk", "from_env", "parameter_count")

@@ -26,6 +26,8 @@ Examples:
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
@@ -210,11 +212,12 @@ class NetworkPolicy(TensorDictModuleBase):
 
     @classmethod
     def from_checkpoint(cls, path, device: str | torch.device = "cpu", mode: str = "greedy",
-                        seed: int = 0) -> "NetworkPolicy":
-        """Load the network of a checkpoint (:func:`~rlpack.models.load_network`)."""
+                        seed: int = 0, bin_size: Sequence[int] | None = None) -> "NetworkPolicy":
+        """Load the network of a checkpoint (:func:`~rlpack.models.load_network`), at
+        ``bin_size`` when given (a network trained at 10x10 acting at 20x20, say)."""
         from .checkpoint import load_network
 
-        return cls(load_network(path, device), mode=mode, seed=seed)
+        return cls(load_network(path, device, bin_size=bin_size), mode=mode, seed=seed)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = [tensordict.get(k) for k in self.in_keys[:-1]]

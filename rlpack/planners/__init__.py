@@ -60,7 +60,7 @@ def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-f
     if checkpoint is not None:
         from rlpack.models import load_network, make_policy_value
 
-        net = load_network(checkpoint)
+        net = load_network(checkpoint, bin_size=tuple(env.bin_size))  # a 10x10 net acts at any size
         prior_net, value_net = make_policy_value(net)
     if rollout_policy in (None, "prior", "network"):
         if prior_net is None:

@@ -64,7 +64,8 @@ def _network(env, checkpoint: str | None = None, mode: str = "greedy", seed: int
         raise ValueError("policy 'network' needs a checkpoint (--checkpoint PATH)")
     from rlpack.models import NetworkPolicy
 
-    return NetworkPolicy.from_checkpoint(checkpoint, device=env.device, mode=mode, seed=seed)
+    return NetworkPolicy.from_checkpoint(checkpoint, device=env.device, mode=mode, seed=seed,
+                                         bin_size=tuple(env.bin_size))  # trained at another size: moved
 
 
 def _mcts(env, **kwargs):
