@@ -21,13 +21,19 @@ checked against the printed numbers (skip with ``--no-check``).
 ``--first/--num/--seed`` pick the generated sequences), ``zhao:cut1|cut2|rs`` (Zhao et
 al.'s test files), or a path to a Zhao ``.pt`` / JSON sequence file.
 
-``--against POLICY`` also runs a second policy (a heuristic name, default settings) on
-the same sequences and prints the paired difference (mean, standard error, wins / ties /
-losses per sequence; ``rlpack.evaluation.paired_difference``), the fair way to say
-whether one policy beats another on 100 sequences::
+``--against POLICY`` also runs a second policy (default settings) on the same sequences
+and prints the paired difference (mean, standard error, wins / ties / losses per
+sequence; ``rlpack.evaluation.paired_difference``), the fair way to say whether one
+policy beats another on 100 sequences. ``--against network`` takes
+``--against-checkpoint PATH``, else the main ``--checkpoint``::
 
     python recipes/evaluate.py --policy network --checkpoint run/network.pt \
         --data zhao:cut1 --first 1 --num 100 --buffer-size 1 --against best
+
+Every option is checked before any work (policies are built once on a one-row env, so a
+missing or unfit checkpoint, a bad ``--device`` or an ``--out`` that is a file fails in
+seconds), and ``results.json`` / ``placements.jsonl`` of the main policy are written
+before ``--against`` runs; ``results.json`` is then rewritten with the comparison.
 """
 
 from __future__ import annotations
@@ -38,6 +44,8 @@ import pathlib
 import sys
 import time
 
+from rlpack.cli import check_device, check_output_dir
+from rlpack.envs import PackingEnv
 from rlpack.evaluation import (
     evaluate,
     paired_difference,
@@ -49,7 +57,7 @@ from rlpack.evaluation import (
     write_json,
     write_jsonl,
 )
-from rlpack.policies import BEST_HEURISTIC, POLICIES
+from rlpack.policies import BEST_HEURISTIC, POLICIES, make_policy
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -79,6 +87,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--against", default=None, choices=sorted(POLICIES), metavar="POLICY",
                    help="also run this policy (default settings) on the same sequences and print "
                         "the paired difference")
+    p.add_argument("--against-checkpoint", default=None, metavar="PATH",
+                   help="checkpoint of the --against policy (default: --checkpoint when --against "
+                        "is 'network')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     mcts = p.add_argument_group("planner (--policy mcts)")
     mcts.add_argument("--simulations", type=int, default=None, help="simulations per decision (100)")
@@ -108,7 +119,48 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if planner and args.policy != "mcts":
         p.error(f"{', '.join('--' + k.replace('_', '-') for k in planner)} only apply to --policy mcts")
     args.policy_kwargs.update(planner)
+    if args.against_checkpoint is not None and args.against is None:
+        p.error("--against-checkpoint needs --against POLICY")
+    args.against_kwargs = {}
+    if args.against == "network" and args.against_checkpoint is None and args.checkpoint is None:
+        p.error("--against network needs a checkpoint: --against-checkpoint PATH (or --checkpoint)")
+    if args.against is not None:
+        against_checkpoint = args.against_checkpoint
+        if against_checkpoint is None and args.against == "network":
+            against_checkpoint = args.checkpoint
+        if against_checkpoint is not None:
+            args.against_kwargs["checkpoint"] = against_checkpoint
     return args
+
+
+def validate(args: argparse.Namespace) -> None:
+    """Check every option before any work: device, output folder, and both policies built
+    once on a one-row env of the settings (names, arguments, checkpoints and their fit).
+
+    Raises:
+        ValueError, FileNotFoundError, FileExistsError: naming the option that is wrong.
+    """
+    from rlpack.models.checkpoint import check_network_fits, load_network
+
+    check_device(args.device)
+    check_output_dir(args.out)
+    probe = PackingEnv(batch_size=1, bin_size=args.bin, buffer_size=args.buffer_size,
+                       rotations=args.rotations, lookahead=args.lookahead, rules=args.rules,
+                       sequences=[[[1, 1, 1]]], backend=args.backend, device=args.device)
+    checks = [("--policy", args.policy, args.policy_kwargs, "--checkpoint")]
+    if args.against is not None:
+        checks.append(("--against", args.against, args.against_kwargs, "--against-checkpoint"))
+    for flag, name, kwargs, checkpoint_flag in checks:
+        if kwargs.get("checkpoint") is not None:
+            path = kwargs["checkpoint"]
+            try:
+                check_network_fits(load_network(path).shape, probe, path)
+            except (ValueError, FileNotFoundError) as err:
+                raise type(err)(f"{checkpoint_flag}: {err}") from None
+        try:
+            make_policy(name, probe, **kwargs)
+        except (ValueError, FileNotFoundError) as err:
+            raise type(err)(f"{flag} {name}: {err}") from None
 
 
 def format_table(policy: str, rotations: int, buffer_size: int, cells: list[dict]) -> str:
@@ -138,6 +190,7 @@ def check_plans(path: pathlib.Path, rules: str) -> int:
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
+    validate(args)
     set_threads(args.threads)
     out = pathlib.Path(args.out)
     start = time.perf_counter()
@@ -154,18 +207,14 @@ def main(argv: list[str] | None = None) -> dict:
     env_kw = dict(bin_size=args.bin, buffer_size=args.buffer_size, rotations=args.rotations,
                   rules=args.rules, lookahead=args.lookahead, backend=args.backend,
                   device=args.device)
-    if args.against:
-        for cell, data, result in zip(cells, datasets, results):
-            other = evaluate(args.against, data, **env_kw)
-            cell["against"] = {"policy": args.against, **other.summary(),
-                               "difference": paired_difference(result, other)}
     summary = {
         "config": {"policy": args.policy, "checkpoint": args.checkpoint,
                    "policy_kwargs": args.policy_kwargs, "data": args.data, "first": args.first,
                    "num": args.num, "seed": args.seed, "bin": list(args.bin),
                    "buffer_size": args.buffer_size, "rotations": args.rotations,
                    "lookahead": args.lookahead, "rules": args.rules, "backend": args.backend,
-                   "device": args.device},
+                   "device": args.device, "against": args.against,
+                   "against_kwargs": args.against_kwargs},
         "oracle": any(r.oracle for r in results),
         "cells": cells,
         "wall_time_s": time.perf_counter() - start,
@@ -180,8 +229,16 @@ def main(argv: list[str] | None = None) -> dict:
             for episode, report in zip(result.episodes, reports):
                 episode["physically_stable"] = bool(report["stable"])  # the same dicts as `episodes`
             cell["physics"] = summarize(reports)
+    # the main results are on disk before the comparison runs
     write_jsonl(out / "placements.jsonl", episodes)
     write_json(out / "results.json", summary)
+    if args.against:
+        for cell, data, result in zip(cells, datasets, results):
+            other = evaluate(args.against, data, policy_kwargs=args.against_kwargs or None, **env_kw)
+            cell["against"] = {"policy": args.against, **other.summary(),
+                               "difference": paired_difference(result, other)}
+        summary["wall_time_s"] = time.perf_counter() - start
+        write_json(out / "results.json", summary)
 
     print(f"avg packed items / space utilisation % (± standard error), rules {args.rules}, "
           f"bin {'x'.join(map(str, args.bin))}, {args.num} sequences from index {args.first}")
@@ -220,5 +277,5 @@ def main(argv: list[str] | None = None) -> dict:
 if __name__ == "__main__":
     try:
         main()
-    except (FileNotFoundError, ValueError) as error:
+    except (FileNotFoundError, FileExistsError, ValueError) as error:
         sys.exit(f"error: {error}")

@@ -27,6 +27,7 @@ import sys
 import torch
 
 from rlpack.algorithms import ALGORITHMS, make_algorithm
+from rlpack.cli import check_device, check_output_dir
 from rlpack.training import CommonConfig, train
 from rlpack.training.config import build_parser, config_from_args
 
@@ -70,6 +71,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[str, CommonConfig]:
 def main(argv: list[str] | None = None) -> dict:
     """Parse, build the algorithm, train; prints and returns the last metrics."""
     name, cfg = parse_args(argv)
+    check_device(cfg.device)  # before any work: building the algorithm already takes a while
+    check_output_dir(cfg.run_dir, "--run-dir")
     if getattr(cfg, "threads", 0):
         torch.set_num_threads(cfg.threads)
     algo = make_algorithm(name, cfg)

@@ -251,3 +251,94 @@ def test_update_readme_replaces_only_the_summary_block(tmp_path):
     assert path.read_text() == f"intro\n{start}\n| new |\n{end}\nafter\n"
     path.write_text("no markers\n")
     assert not ns["update_readme"](path, "| new |\n")
+
+
+# -------------------------------------------------- the recipe checks its options first
+def _tiny_net(path, **shape):
+    from rlpack.models import EnvShape, PackingNet, save_checkpoint
+
+    return save_checkpoint(path, PackingNet(EnvShape((10, 10, 10), **shape), "tiny"))
+
+
+def _quick(tmp_path, *extra):
+    return ["--data", "cut1", "--num", "3", "--buffer-size", "1", "--out", str(tmp_path / "out"),
+            "--render", "0", "--no-progress", *extra]
+
+
+def test_recipe_names_a_training_checkpoint_given_as_a_network(tmp_path):
+    from rlpack.training import save_checkpoint
+
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    save_checkpoint(ckpt, {"algo": {"network": {}}, "rng": {}, "iteration": 3, "config": {},
+                           "algorithm": "ppo", "best_eval": 0.5})
+    main = recipe("evaluate.py")["main"]
+    with pytest.raises(ValueError, match=r"training checkpoint .*'ppo', iteration 3.*network\.pt"):
+        main(["--policy", "network", "--checkpoint", str(ckpt), *_quick(tmp_path)])
+    assert not (tmp_path / "out").exists()
+
+
+def test_recipe_names_the_setting_a_network_was_not_made_for(tmp_path):
+    net = _tiny_net(tmp_path / "net.pt", buffer_size=3, rotations=1)
+    main = recipe("evaluate.py")["main"]
+    with pytest.raises(ValueError, match=r"--checkpoint: .*is for buffer_size=3, rotations=1, the env "
+                                         r"has buffer_size=1, rotations=0"):
+        main(["--policy", "network", "--checkpoint", str(net), *_quick(tmp_path)])
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_recipe_device_cuda_without_a_gpu_fails_before_any_work(tmp_path):
+    main = recipe("evaluate.py")["main"]
+    with pytest.raises(ValueError, match="no CUDA GPU"):
+        main(["--device", "cuda", *_quick(tmp_path)])
+    assert not (tmp_path / "out").exists()
+
+
+def test_recipe_out_that_is_a_file_fails_before_any_work(tmp_path):
+    (tmp_path / "out").write_text("not a folder")
+    main = recipe("evaluate.py")["main"]
+    with pytest.raises(FileExistsError, match="is an existing file"):
+        main(_quick(tmp_path))
+
+
+def test_recipe_checks_the_against_policy_before_any_work(tmp_path):
+    main = recipe("evaluate.py")["main"]
+    with pytest.raises(SystemExit):  # no checkpoint at all for --against network
+        main(["--policy", "mcts", "--simulations", "2", "--against", "network", *_quick(tmp_path)])
+    with pytest.raises(FileNotFoundError, match="--against-checkpoint: .*missing.pt"):
+        main(["--policy", "first-fit", "--against", "network", "--against-checkpoint",
+              str(tmp_path / "missing.pt"), *_quick(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["--against-checkpoint", "x.pt", *_quick(tmp_path)])  # without --against
+    assert not (tmp_path / "out").exists()
+
+
+def test_recipe_against_network_takes_the_main_or_its_own_checkpoint(tmp_path):
+    net = _tiny_net(tmp_path / "net.pt")
+    main = recipe("evaluate.py")["main"]
+    same = main(["--policy", "network", "--checkpoint", str(net), "--against", "network",
+                 *_quick(tmp_path)])
+    gap = same["cells"][0]["against"]["difference"]
+    assert gap["ties"] == 3 and gap["mean"] == 0  # the same network on the same sequences
+    other = main(["--policy", "network", "--checkpoint", str(net), "--against", "network",
+                  "--against-checkpoint", str(_tiny_net(tmp_path / "other.pt")), *_quick(tmp_path)])
+    assert other["config"]["against_kwargs"] == {"checkpoint": str(tmp_path / "other.pt")}
+
+
+def test_recipe_writes_the_main_results_before_the_comparison(tmp_path):
+    from rlpack.policies import POLICIES, register_policy
+
+    def fails_on_real_data(env, **kwargs):  # builds on the one-row check, fails on the data
+        if env.batch_size[0] > 1:
+            raise RuntimeError("comparison failed")
+        return POLICIES["first-fit"](env, **kwargs)
+
+    register_policy("fails-later", fails_on_real_data)
+    try:
+        main = recipe("evaluate.py")["main"]
+        with pytest.raises(RuntimeError, match="comparison failed"):
+            main(["--policy", "best", "--against", "fails-later", *_quick(tmp_path)])
+    finally:
+        del POLICIES["fails-later"]
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert results["cells"][0]["episodes"] == 3 and "against" not in results["cells"][0]
+    assert len(read_jsonl(tmp_path / "out" / "placements.jsonl")) == 3

@@ -258,3 +258,25 @@ def test_run_dir_that_is_a_file_is_refused(tmp_path):
     cfg = _cfg(tmp_path, run_dir=str(path))
     with pytest.raises(FileExistsError, match="is a file"):
         train(_Counter(cfg), cfg)
+
+
+def _train_recipe():
+    import runpy
+
+    return runpy.run_path(str(pathlib.Path(__file__).parents[1] / "recipes" / "train.py"), run_name="recipe")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_train_recipe_device_cuda_without_a_gpu_fails_before_any_work(tmp_path):
+    main = _train_recipe()["main"]
+    run = tmp_path / "run"
+    with pytest.raises(ValueError, match="no CUDA GPU"):
+        main(["--algo", "ppo", "--device", "cuda", "--run-dir", str(run), "--wandb", "disabled"])
+    assert not run.exists()
+
+
+def test_train_recipe_run_dir_that_is_a_file_fails_before_any_work(tmp_path):
+    main = _train_recipe()["main"]
+    (tmp_path / "run").write_text("x")
+    with pytest.raises(FileExistsError, match="--run-dir .*is an existing file"):
+        main(["--algo", "ppo", "--run-dir", str(tmp_path / "run"), "--wandb", "disabled"])

@@ -125,10 +125,20 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist")
     try:
-        data = torch.load(path, map_location=map_location, weights_only=weights_only)
+        if weights_only:  # also reads a training checkpoint (its replay trees), to name it below
+            from rlpack.training.checkpoint import safe_load
+
+            data = safe_load(path, map_location)
+        else:
+            data = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as err:  # torch raises many types for bad files
         raise CheckpointError(f"cannot read checkpoint {str(path)!r} (corrupt or truncated?): "
                               f"{type(err).__name__}: {err}") from err
+    if isinstance(data, dict) and data.get("format") != FORMAT and {"algo", "iteration"} <= set(data):
+        raise CheckpointError(
+            f"{str(path)!r} is a training checkpoint (recipes/train.py, algorithm "
+            f"{data.get('algorithm')!r}, iteration {data.get('iteration')}), not a network file: give "
+            f"the run's network.pt or network_best.pt ({str(path.parent / 'network.pt')!r})")
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{str(path)!r} is not an rlpack checkpoint (no format={FORMAT!r})")
     if data.get("version") != VERSION:
@@ -137,6 +147,30 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if not isinstance(data.get("network"), dict):
         raise CheckpointError(f"{str(path)!r} has no network entry")
     return data
+
+
+def check_network_fits(shape: EnvShape, env: Any, path: str | os.PathLike | None = None) -> None:
+    """Refuse a network made for another buffer size, rotation count or lookahead than ``env``.
+
+    (Another bin size is no error: :func:`load_network` moves the policy to it.)
+
+    Raises:
+        ValueError: naming every differing setting, the network's value and the env's.
+
+    Examples:
+        >>> from rlpack.envs import PackingEnv
+        >>> check_network_fits(EnvShape((10, 10, 10), buffer_size=3), PackingEnv(buffer_size=1))
+        Traceback (most recent call last):
+        ...
+        ValueError: the network is for buffer_size=3, the env has buffer_size=1
+    """
+    have = EnvShape.from_env(env)
+    differ = [name for name in ("buffer_size", "rotations", "lookahead")
+              if getattr(shape, name) != getattr(have, name)]
+    if differ:
+        what = f"checkpoint {str(path)!r}" if path is not None else "the network"
+        raise ValueError(f"{what} is for " + ", ".join(f"{n}={getattr(shape, n)}" for n in differ)
+                         + ", the env has " + ", ".join(f"{n}={getattr(have, n)}" for n in differ))
 
 
 def load_network(path: str | os.PathLike, device: str | torch.device = "cpu",
