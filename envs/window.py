@@ -35,8 +35,6 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 
 __all__ = ["window_max_count"]
 
-SCRATCH_1D = 9  # 1-D scratch arrays of length max(W, L) the window kernel takes
-
 
 def _slide_loop(values, counts, n, k, out_v, out_c, pv, pc, sv, sc):  # pragma: no cover - jitted
     """1-D window ``k`` over ``values[:n]`` (with ``counts``): ``out[i]`` for ``i <= n - k``.
@@ -124,9 +122,12 @@ def _window_py(hm: np.ndarray, w: int, l: int) -> tuple[np.ndarray, np.ndarray]:
     return top, count
 
 
+# Not cached on disk: this file is importable both as rlpack.envs.window and (by a doctest
+# run from the repo root) as envs.window, and a cache written under one name breaks the
+# other. The cached kernels of rlpack.envs.core that call these hold their own copy.
 if _numba is not None:
-    _slide = _numba.njit(cache=True, nogil=True)(_slide_loop)
-    _window = _numba.njit(cache=True, nogil=True)(_window_loop)
+    _slide = _numba.njit(nogil=True)(_slide_loop)
+    _window = _numba.njit(nogil=True)(_window_loop)
 else:  # pragma: no cover
     _slide = _slide_loop
     _window = _window_loop

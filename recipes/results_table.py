@@ -214,10 +214,57 @@ def _top(rows: list[dict], data: str) -> str:
     return f"{_short(top)} {100 * top['cells'][data]['utilization']:.1f}%"
 
 
+PROTOCOL_BIN = (10, 10, 10)  # the seed paper's bin; rows with another "bin" have their own section
+
+
+def _split_bins(docs: list[tuple[pathlib.Path, dict]]) -> tuple[list, list[tuple[str, dict]]]:
+    """``docs`` with only the 10x10x10 protocol rows, and the ``(title, row)`` of other bins."""
+    protocol, other = [], []
+    for p, d in docs:
+        rows = d.get("rows", [])
+        keep = [r for r in rows if tuple(r.get("bin", PROTOCOL_BIN)) == PROTOCOL_BIN]
+        other += [(d.get("title", p.stem), r) for r in rows if r not in keep]
+        protocol.append((p, {**d, "rows": keep}))
+    return protocol, other
+
+
+def _bins_section(rows: list[tuple[str, dict]]) -> list[str]:
+    """The "Larger bins" tables: per bin, utilisation and the paired gap to ``best``."""
+    if not rows:
+        return []
+    lines = ["## Larger bins", "",
+             "Generated CUT-1 / CUT-2 / RS with item sides scaled to the bin (2..5 at 10 is 4..10 at "
+             "20, 6..16 at 32; `rlpack.data.resolve_size_range`), k=0, b=1, rules \"paper\". Each "
+             "cell: utilisation ± its standard error, then the paired difference against `best` "
+             "on the same sequences (± its standard error; wins/ties/losses). Networks were "
+             "trained at 10x10x10 and act zero-shot (`load_network(path, bin_size=...)`: the conv "
+             "trunk and policy head move; no fine-tuning). Rows: `recipes/bins_results.py`; "
+             "see `docs/bins.md`.", ""]
+    for size in sorted({tuple(r["bin"]) for _, r in rows}):
+        lines += [f"### {'x'.join(map(str, size))}", "",
+                  "| method | " + " | ".join(DATASETS.values()) + " | sequences |",
+                  "|---|" + "---|" * len(DATASETS) + "---|"]
+        for _, r in (t for t in rows if tuple(t[1]["bin"]) == size):
+            cells = []
+            for d in DATASETS:
+                c = r["cells"].get(d)
+                text = "–" if not c else f"{100 * c['utilization']:.1f}% ±{100 * c['stderr_utilization']:.1f}"
+                if c and "paired_vs_best" in c:
+                    g = c["paired_vs_best"]
+                    text += (f" ({100 * g['mean']:+.1f} ±{100 * g['stderr']:.1f}; "
+                             f"{g['wins']}/{g['ties']}/{g['losses']})")
+                cells.append(text)
+            num = max((c.get("episodes", 0) for c in r["cells"].values()), default=0)
+            lines.append(f"| {r['method']} | " + " | ".join(cells) + f" | {num} |")
+        lines.append("")
+    return lines
+
+
 def render_summary(results_dir: pathlib.Path) -> str:
     """The README's compact table: per cell the best heuristic, the best trained network
     (any non-oracle measured row outside heuristics / MCTS), the seed paper and Zhao et al."""
-    docs = {p.name: json.loads(p.read_text(encoding="utf-8")) for p in sorted(results_dir.glob("*.json"))}
+    docs = {p.name: d for p, d in _split_bins([(p, json.loads(p.read_text(encoding="utf-8")))
+                                               for p in sorted(results_dir.glob("*.json"))])[0]}
     rows = [(name, r) for name, d in docs.items() for r in d.get("rows", []) if not r.get("oracle")]
     lines = ["| k, b | data | best heuristic | best trained network | Puche & Lee 2022 | Zhao et al. 2021 |",
              "|---|---|---|---|---|---|"]
@@ -252,7 +299,7 @@ def update_readme(path: pathlib.Path, summary: str) -> bool:
 def render_markdown(results_dir: pathlib.Path) -> str:
     """``docs/results.md`` text from every rows file in ``results_dir``."""
     files = sorted(results_dir.glob("*.json"), key=lambda p: (p.name not in ORDER, p.name))
-    docs = [(p, json.loads(p.read_text(encoding="utf-8"))) for p in files]
+    docs, other_bins = _split_bins([(p, json.loads(p.read_text(encoding="utf-8"))) for p in files])
     settings = sorted({(r["rotations"], r["buffer_size"], r["rules"])
                        for _, d in docs for r in d.get("rows", [])},
                       key=lambda s: (s[2] != "paper", s[0] > 0 and s[1] > 1, s[1], s[0]))
@@ -286,6 +333,7 @@ def render_markdown(results_dir: pathlib.Path) -> str:
                 lines.append(f"| {r['method']} | {cells} | {r['source']} |")
         lines.append("")
     lines += _comparison(docs)
+    lines += _bins_section(other_bins)
     timing = [(d.get("title", p.stem), r) for p, d in docs for r in d.get("rows", [])
               if any("wall_time_s" in c for c in r["cells"].values())]
     if timing:

@@ -219,3 +219,20 @@ def test_size_range_as_fraction_or_cells():
         resolve_size_range((2, 0.5), (20, 20, 20))
     with pytest.raises(ValueError, match=r"\(0, 1\]"):
         resolve_size_range((0.2, 1.5), (20, 20, 20))
+
+
+# --------------------------------------------------------------------- results
+def test_bins_results_rows_render_in_their_own_section(tmp_path):
+    import runpy
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1] / "recipes"
+    ns = runpy.run_path(str(root / "bins_results.py"), run_name="recipe")
+    rows = tmp_path / "results"
+    ns["main"](["--bin", "12,12,12", "--num", "2", "--policies", "first-fit,best",
+                "--datasets", "cut1", "--results-dir", str(rows)])
+    doc = __import__("json").loads((rows / "bins_12x12x12.json").read_text())
+    ff = next(r for r in doc["rows"] if r["method"] == "first-fit")
+    assert ff["bin"] == [12, 12, 12] and ff["cells"]["cut1"]["paired_vs_best"]["sequences"] == 2
+    text = (tmp_path / "results.md").read_text()
+    assert "## Larger bins" in text and "### 12x12x12" in text
+    assert "## k=0, b=1" not in text  # a 12x12 row is not a row of the 10x10 protocol's tables
