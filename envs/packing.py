@@ -31,10 +31,11 @@ The action spec is a ``Categorical`` whose ``mask`` is kept equal to the latest
 ``action_mask`` the env wrote (``update_mask`` after every reset and step of all
 ``N`` rows; all True in finished rows, see :func:`spec_mask`), so ``rand_action``,
 ``env.rollout()`` without a policy, ``check_env_specs`` and TorchRL's ``ActionMask``
-transform see only feasible actions. To sample for a copied state instead, restore it
-first (``env.reset(td, set_state=True)``). Over ``SerialEnv`` / ``ParallelEnv`` append
-:class:`rlpack.envs.ActionMask` to the batched env: its own action spec cannot see the
-workers' masks. ``step`` trusts ``action_mask`` and
+transform see only feasible actions, also through a ``TransformedEnv`` (whose spec
+clones share the mask, :class:`LiveMaskCategorical`). To sample for a copied state
+instead, restore it first (``env.reset(td, set_state=True)``). Over ``SerialEnv`` /
+``ParallelEnv`` append :class:`rlpack.envs.ActionMask` to the batched env: its own
+action spec cannot see the workers' masks. ``step`` trusts ``action_mask`` and
 ``buffer`` as the env wrote them (it does not recompute them); a state restored with
 ``reset(td, set_state=True)`` is checked once, at restore time.
 
@@ -62,6 +63,44 @@ from .rules import SupportRule, get_rule, rule_name
 from .sources import GeneratorSource, ItemSource, SequenceSource
 
 STATE_KEYS = ("sequence", "cursor", "buffer_index", "sequence_id")
+
+
+class _SharedMask:
+    """One mutable slot for a mask, shared by a spec and its clones."""
+
+    __slots__ = ("value",)
+
+    def __init__(self, value: Tensor | None = None):
+        self.value = value
+
+
+class LiveMaskCategorical(Categorical):
+    """A ``Categorical`` action spec whose clones share its mask.
+
+    A ``TransformedEnv`` works on a clone of its base env's specs; with a plain
+    ``Categorical`` that clone keeps the mask of the moment it was made. Here
+    ``update_mask`` on the env's spec is seen by every clone, so ``rand_action`` of a
+    ``TransformedEnv`` (any transforms) samples feasible actions too. (``expand``, ``to``
+    and indexing make independent specs, e.g. in ``SerialEnv``: see
+    :class:`rlpack.envs.ActionMask`.)
+    """
+
+    def __init__(self, *args, **kwargs):
+        object.__setattr__(self, "_shared", _SharedMask())
+        super().__init__(*args, **kwargs)
+
+    @property
+    def mask(self) -> Tensor | None:  # noqa: D102
+        return self._shared.value
+
+    @mask.setter
+    def mask(self, value: Tensor | None) -> None:
+        self._shared.value = value
+
+    def clone(self) -> LiveMaskCategorical:
+        out = super().clone()
+        object.__setattr__(out, "_shared", self._shared)
+        return out
 
 
 def spec_mask(action_mask: Tensor) -> Tensor:
@@ -185,7 +224,7 @@ class PackingEnv(EnvBase):
         if n:
             obs["lookahead"] = Bounded(0, side, shape=(N, n, 3), **long)
         self.observation_spec = Composite(obs, shape=(N,), device=self.device)
-        self.action_spec = Categorical(self.num_actions, shape=(N,), dtype=torch.long,
+        self.action_spec = LiveMaskCategorical(self.num_actions, shape=(N,), dtype=torch.long,
                                        device=self.device,
                                        mask=torch.ones(N, self.num_actions, dtype=torch.bool,
                                                        device=self.device))
@@ -370,13 +409,15 @@ class PackingEnv(EnvBase):
         ok = (action >= 0) & (action < self.num_actions)
         ok = ok & mask.gather(1, action.clamp(0, self.num_actions - 1)[:, None]).squeeze(1)
         bad = live & ~ok
-        if bad.any():
-            if self.invalid_action == "raise":
-                row = int(bad.nonzero()[0])
-                raise ValueError(
-                    f"infeasible or out-of-range action {int(action[row])} in batch row {row} "
-                    f"(valid actions are 0..{self.num_actions - 1} with action_mask True)")
-            live = live & ok
+        if self.invalid_action == "terminate":
+            live = live & ok  # refused rows end, their state kept
+        # the step's one read-back (a host sync on a GPU): any refused action, all rows live
+        any_bad, all_live = torch.stack([bad.any(), live.all()]).tolist()
+        if any_bad and self.invalid_action == "raise":
+            row = int(bad.nonzero()[0])
+            raise ValueError(
+                f"infeasible or out-of-range action {int(action[row])} in batch row {row} "
+                f"(valid actions are 0..{self.num_actions - 1} with action_mask True)")
 
         slot, o, x, y = core.decode_action(action.clamp(0, self.num_actions - 1),
                                            bin_size=self.bin_size, rotations=self.rotations)
@@ -409,7 +450,7 @@ class PackingEnv(EnvBase):
             placed_item=placed_item, placed_size=size,
             placed_position=torch.stack([x, y, z], -1),
         )
-        if not bool(live.all()):  # done (or refused) rows keep their state
+        if not all_live:  # done (or refused) rows keep their state
             for key, value in state.items():
                 if key not in ("sequence", "sequence_id"):
                     keep = live.reshape(-1, *([1] * (value.dim() - 1)))

@@ -460,10 +460,8 @@ def test_check_env_specs_and_rollout(name):
 
 
 def test_render_rgb_frame_and_pixel_transform():
-    from torchrl.envs import Compose, TransformedEnv
+    from torchrl.envs import TransformedEnv
     from torchrl.record import PixelRenderTransform
-
-    from rlpack.envs import ActionMask
 
     env = PackingEnv(batch_size=2, generator="cut1")
     env.rollout(5)
@@ -472,9 +470,8 @@ def test_render_rgb_frame_and_pixel_transform():
     assert frame.std() > 0  # not a blank canvas
     with pytest.raises(ValueError, match="row"):
         env.render(row=2)
-    # a TransformedEnv keeps its own copy of the action spec: ActionMask keeps its mask current
     video_env = TransformedEnv(PackingEnv(batch_size=1, generator="cut1"),
-                               Compose(ActionMask(), PixelRenderTransform(pass_tensordict=True)))
+                               PixelRenderTransform(pass_tensordict=True))
     assert "pixels" in video_env.rollout(2).keys()
 
 
@@ -516,6 +513,18 @@ def test_torchrl_wrappers_pass_check_env_specs_and_sample_feasible_actions(wrap)
         assert td["action_mask"].gather(-1, td["action"].unsqueeze(-1)).all()
     finally:
         env.close()
+
+
+def test_any_transformed_env_samples_feasible_actions():
+    """A TransformedEnv samples from its clone of the action spec; the clone shares the mask."""
+    from torchrl.envs import Compose, StepCounter, TransformedEnv
+
+    env = TransformedEnv(PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(2, 3)),
+                         Compose(StepCounter()))
+    td = env.rollout(60, break_when_any_done=False)
+    assert td["next", "done"].any()
+    assert td["action_mask"].gather(-1, td["action"].unsqueeze(-1)).all()
+    assert torch.equal(env.full_action_spec["action"].mask, env.base_env.full_action_spec["action"].mask)
 
 
 def test_torchrl_action_mask_transform_works_on_the_env():
