@@ -57,7 +57,7 @@ Examples:
     >>> import rlpack.envs.gym  # registers the id
     >>> env = gymnasium.make("rlpack/OnlinePacking-v0", buffer_size=3, rotations=1, generator="cut2")
     >>> obs, info = env.reset(seed=0)
-    >>> sorted(obs), obs["action_mask"].shape, env.unwrapped.action_masks().sum() > 0
+    >>> sorted(obs), obs["action_mask"].shape, bool(env.unwrapped.action_masks().any())
     (['action_mask', 'buffer', 'height_map'], (600,), True)
 """
 
