@@ -143,12 +143,22 @@ class PlacementStats(NamedTuple):
     fits: Tensor
 
 
-def _stats_torch(height_map: Tensor, sizes: Tensor, height: int) -> PlacementStats:
-    """Reference backend: footprint patches via ``unfold``; works on any device."""
+def _stats_torch(height_map: Tensor, sizes: Tensor, height: int,
+                 bin_window: bool | None = None) -> PlacementStats:
+    """Reference backend: footprint patches via ``unfold``; works on any device.
+
+    The patch window is the largest footprint (read back from the sizes) on the CPU,
+    and the bin's ``W x L`` elsewhere (``bin_window``; the same stats, no host sync).
+    """
     N, W, L = height_map.shape
     w, l, h = sizes.unbind(-1)  # [N, M]
-    pw = max(int(w.max()), 1)
-    pl = max(int(l.max()), 1)
+    if bin_window is None:
+        bin_window = height_map.device.type != "cpu"
+    if bin_window:
+        pw, pl = W, L
+    else:
+        pw = max(int(w.max()), 1)
+        pl = max(int(l.max()), 1)
     # cells past the walls read as taller than the bin, so nothing fits there
     padded = torch.nn.functional.pad(height_map, (0, pl - 1, 0, pw - 1), value=height + 1)
     patches = padded.unfold(1, pw, 1).unfold(2, pl, 1)[:, None]  # [N, 1, W, L, pw, pl]
@@ -159,8 +169,8 @@ def _stats_torch(height_map: Tensor, sizes: Tensor, height: int) -> PlacementSta
     rest = torch.where(inside, patches, -1).amax(dim=(-2, -1))  # [N, M, W, L]
     on_top = (patches == rest[..., None, None]) & inside
     supported = on_top.sum(dim=(-2, -1))
-    wi = (w - 1).clamp(min=0)
-    lj = (l - 1).clamp(min=0)
+    wi = (w - 1).clamp(min=0, max=pw - 1)  # (the bin window: sides past a wall never fit)
+    lj = (l - 1).clamp(min=0, max=pl - 1)
     corner_index = torch.stack([0 * wi, wi * pl, lj, wi * pl + lj], dim=-1)  # [N, M, 4]
     corner_index = corner_index[:, :, None, None].expand(-1, -1, W, L, -1)
     corners = on_top.flatten(-2).gather(-1, corner_index).sum(-1)

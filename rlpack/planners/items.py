@@ -56,6 +56,7 @@ class ItemModel:
         self.types = types
         self.probs = probs / probs.sum()
         self.name = name
+        self._types_on: dict[torch.device, Tensor] = {}  # copies of types on other devices
 
     @classmethod
     def uniform(cls, size_range: Sequence[int] = (2, 5)) -> "ItemModel":
@@ -110,7 +111,12 @@ class ItemModel:
     def sizes(self, draws: Tensor) -> Tensor:
         """Item sizes of type indices: ``[...] -> [..., 3]`` int64 (index -1 -> zeros)."""
         draws = draws.long()
-        out = self.types[draws.clamp(min=0)]
+        types = self.types
+        if draws.device != types.device:  # one copy per device, not one per call
+            if draws.device not in self._types_on:
+                self._types_on[draws.device] = types.to(draws.device)
+            types = self._types_on[draws.device]
+        out = types[draws.clamp(min=0)]
         return torch.where((draws >= 0)[..., None], out, 0)
 
 
@@ -154,7 +160,8 @@ def visible_sequence(lookahead: Tensor | None, cursor: Tensor, length: int) -> T
     return out
 
 
-def simulated_sequence(visible: Tensor, hidden_from: Tensor, draws: Tensor, model: ItemModel) -> Tensor:
+def simulated_sequence(visible: Tensor, hidden_from: Tensor, draws: Tensor, model: ItemModel,
+                       length: int | None = None) -> Tensor:
     """The stream of one simulation: visible items, then the drawn hidden items.
 
     Args:
@@ -164,6 +171,8 @@ def simulated_sequence(visible: Tensor, hidden_from: Tensor, draws: Tensor, mode
         draws: ``[N, M]`` type indices of the hidden items at positions
             ``hidden_from .. hidden_from + M - 1`` (-1 = no item).
         model: maps type indices to sizes.
+        length: ``T'`` when the caller knows it (it saves reading ``max(hidden_from)``
+            back from the device once per simulation).
 
     Returns:
         ``[N, T', 3]`` with ``T' = max(T, max(hidden_from) + M)``.
@@ -176,7 +185,8 @@ def simulated_sequence(visible: Tensor, hidden_from: Tensor, draws: Tensor, mode
     """
     N, T = visible.shape[:2]
     M = draws.shape[1]
-    length = max(T, int(hidden_from.max()) + M) if N else T
+    if length is None:
+        length = max(T, int(hidden_from.max()) + M) if N else T
     out = torch.zeros(N, length, 3, dtype=torch.long, device=visible.device)
     out[:, :T] = visible
     pos = torch.arange(length, device=visible.device)

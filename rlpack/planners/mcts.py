@@ -109,8 +109,12 @@ class MCTS(TensorDictModuleBase):
             on one separate draw. Costs one more rollout per simulation; it removes
             the luck of the draw from the comparison between actions.
         rollouts_per_leaf: rollouts averaged per new leaf (torch backend).
-        backend: ``"auto"``, ``"numba"`` or ``"torch"``.
-        seed: seed of the planner's random stream (hidden items, noise, sampling).
+        backend: ``"auto"``, ``"numba"`` or ``"torch"``. The torch search keeps its
+            states and trees on the env's device (a GPU too: no copies to the host but
+            the loop-control scalars); the compiled (numba) search runs on the CPU.
+        seed: seed of the planner's random stream (hidden items, noise, sampling; on a
+            GPU, a second generator there, from the same seed, samples rollouts and
+            root actions).
         logits_key, value_key: output keys of the networks.
         network_dtype: run the networks under ``torch.autocast`` with this dtype
             (``torch.bfloat16`` is several times faster on CPUs with AMX/AVX-512 BF16).
@@ -192,21 +196,9 @@ class MCTS(TensorDictModuleBase):
             item_model = ItemModel.uniform(size_range)
         self.item_model = item_model
 
-        self.model = EnvModel(env)
-        self._workspace: Tree | None = None  # the last search's tree, reused by the next
         self.prior_net = prior_net
         self.value_net = value_net
         self.rollout_name = rollout_policy if isinstance(rollout_policy, str) else None
-        if rollout_policy == "prior":
-            self.rollout_policy = LogitsPolicy(prior_net, sample=True, generator=self.generator,
-                                               logits_key=logits_key, autocast=network_dtype,
-                                               temperature=rollout_temperature)
-            self.baseline_policy = LogitsPolicy(prior_net, sample=False, logits_key=logits_key,
-                                                autocast=network_dtype)
-        else:
-            self.rollout_policy = make_rollout_policy(rollout_policy, env)
-            self.baseline_policy = self.rollout_policy
-
         can_compile = (kernels.available() and self.rollout_name in kernels.HEURISTIC_IDS
                        and isinstance(self.rules, str) and self.rules in kernels.RULE_IDS
                        and prior_net is None and leaf_eval == "rollout" and self.rollouts_per_leaf == 1)
@@ -216,6 +208,25 @@ class MCTS(TensorDictModuleBase):
                 f"{sorted(kernels.HEURISTIC_IDS)}, a named rule in {sorted(kernels.RULE_IDS)}, no "
                 "prior network, rollout leaf evaluation and rollouts_per_leaf=1")
         self.backend = "numba" if (backend != "torch" and can_compile) else "torch"
+        # where the search's states and trees live: the env's device, or the CPU for numba
+        self.device = torch.device("cpu" if self.backend == "numba" else (env.device or "cpu"))
+        self.device_generator = self.generator
+        if self.device.type != "cpu":
+            self.device_generator = torch.Generator(device=self.device)
+            self.device_generator.manual_seed(self.seed)
+
+        self.model = EnvModel(env, device=self.device)
+        self._workspace: Tree | None = None  # the last search's tree, reused by the next
+        self._stream_length = 0  # T' of the current search's simulated streams (see _streams)
+        if rollout_policy == "prior":
+            self.rollout_policy = LogitsPolicy(prior_net, sample=True, generator=self.device_generator,
+                                               logits_key=logits_key, autocast=network_dtype,
+                                               temperature=rollout_temperature)
+            self.baseline_policy = LogitsPolicy(prior_net, sample=False, logits_key=logits_key,
+                                                autocast=network_dtype)
+        else:
+            self.rollout_policy = make_rollout_policy(rollout_policy, env)
+            self.baseline_policy = self.rollout_policy
 
         self.in_keys = list(OBSERVATION_KEYS) + (["lookahead"] if self.lookahead else [])
         if self.oracle:
@@ -238,11 +249,12 @@ class MCTS(TensorDictModuleBase):
         live = mask.any(-1)
         if "done" in tensordict.keys():
             live = live & ~tensordict.get("done").reshape(N)
-        action = torch.zeros(N, dtype=torch.long)
-        policy = torch.zeros(N, self.num_actions, dtype=torch.float32)
-        value = torch.zeros(N, dtype=torch.float32)
-        baseline = torch.zeros(N, dtype=torch.float32)
-        rows = live.nonzero().squeeze(-1)
+        home = mask.device
+        action = torch.zeros(N, dtype=torch.long, device=home)
+        policy = torch.zeros(N, self.num_actions, dtype=torch.float32, device=home)
+        value = torch.zeros(N, dtype=torch.float32, device=home)
+        baseline = torch.zeros(N, dtype=torch.float32, device=home)
+        rows = live.nonzero().squeeze(-1)  # the decision's one read-back (the live rows)
         if rows.numel():
             keys = self.in_keys + [k for k in ("episode_baseline", "placed_item", "placed_size",
                                                "placed_position") if k in tensordict.keys()]
@@ -250,14 +262,14 @@ class MCTS(TensorDictModuleBase):
             with torch.no_grad():
                 tree, base_volume = self.search(td if rows.numel() == N else td[rows])
             V = float(np.prod(self.bin_size))
-            action[rows] = root_action(tree, self.temperature, self.generator)
-            policy[rows] = root_policy(tree)
-            value[rows] = tree.node_values[:, 0].float()
-            baseline[rows] = (base_volume * (10.0 / V)).float()
-        tensordict.set("action", action.to(mask.device))
-        tensordict.set("mcts_policy", policy.to(mask.device))
-        tensordict.set("root_value", value.to(mask.device))
-        tensordict.set("baseline_return", baseline.to(mask.device))
+            action[rows] = root_action(tree, self.temperature, self.device_generator).to(home)
+            policy[rows] = root_policy(tree).to(home)
+            value[rows] = tree.node_values[:, 0].float().to(home)
+            baseline[rows] = (base_volume * (10.0 / V)).float().to(home)
+        tensordict.set("action", action)
+        tensordict.set("mcts_policy", policy)
+        tensordict.set("root_value", value)
+        tensordict.set("baseline_return", baseline)
         return tensordict
 
     def search(self, td: TensorDictBase) -> tuple[Tree, Tensor]:
@@ -277,7 +289,7 @@ class MCTS(TensorDictModuleBase):
         paired = self.paired_baseline and not self.oracle
         if "episode_baseline" in td.keys():
             greedy = base_volume
-            base_volume = td.get("episode_baseline").reshape(R).double().cpu() * (V / 10.0)
+            base_volume = td.get("episode_baseline").reshape(R).double().to(self.device) * (V / 10.0)
             tree.node_values[:, 0] = (greedy - base_volume) / V
             paired = False
         tree.children_prior[:, 0] = self._root_prior(root, base_first)
@@ -293,7 +305,7 @@ class MCTS(TensorDictModuleBase):
         """An empty tree for ``rows`` trees, reusing the last one's memory when it fits."""
         tree = self._workspace
         if tree is None or tree.node_visits.shape[0] != rows:
-            tree = empty_tree(rows, self.simulations, self.num_actions)
+            tree = empty_tree(rows, self.simulations, self.num_actions, self.device)
             self._workspace = tree
             return tree
         return reset_tree(tree)
@@ -301,20 +313,22 @@ class MCTS(TensorDictModuleBase):
     def _root_state(self, td: TensorDictBase) -> TensorDictBase:
         """The root states the search may use: observation keys (plus hidden ones if oracle)."""
         R = td.shape[0]
-        state = {k: td.get(k).cpu() for k in OBSERVATION_KEYS}
-        state["done"] = torch.zeros(R, 1, dtype=torch.bool)
+        dev = self.device
+        state = {k: td.get(k).to(dev) for k in OBSERVATION_KEYS}
+        state["done"] = torch.zeros(R, 1, dtype=torch.bool, device=dev)
         for key, shape, fill in (("placed_item", (R,), -1), ("placed_size", (R, 3), 0),
                                  ("placed_position", (R, 3), 0)):
-            state[key] = td.get(key).cpu() if key in td.keys() else torch.full(shape, fill)
+            state[key] = (td.get(key).to(dev) if key in td.keys()
+                          else torch.full(shape, fill, dtype=torch.long, device=dev))
         if self.lookahead:
-            state["lookahead"] = td.get("lookahead").cpu()
+            state["lookahead"] = td.get("lookahead").to(dev)
         if self.oracle:
             for k in HIDDEN_KEYS:
-                state[k] = td.get(k).cpu()
+                state[k] = td.get(k).to(dev)
         else:  # placeholders: the search never needs the hidden bookkeeping
-            state["buffer_index"] = torch.full((R, self.buffer_size), -1, dtype=torch.long)
-            state["sequence_id"] = torch.zeros(R, dtype=torch.long)
-        return TensorDict(state, batch_size=[R])
+            state["buffer_index"] = torch.full((R, self.buffer_size), -1, dtype=torch.long, device=dev)
+            state["sequence_id"] = torch.zeros(R, dtype=torch.long, device=dev)
+        return TensorDict(state, batch_size=[R], device=dev)
 
     def _streams(self, td: TensorDictBase, root: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
         """Visible items ``[R, T, 3]``, first hidden position ``[R]``, draws ``[R, S+1, M]`` int16."""
@@ -322,8 +336,9 @@ class MCTS(TensorDictModuleBase):
         cursor = root.get("cursor")
         if self.oracle:
             visible = root.get("sequence").long()
-            hidden_from = torch.full((R,), visible.shape[1], dtype=torch.long)
-            draws = torch.full((R, self.simulations + 1, 0), -1, dtype=torch.int16)
+            hidden_from = torch.full((R,), visible.shape[1], dtype=torch.long, device=self.device)
+            draws = torch.full((R, self.simulations + 1, 0), -1, dtype=torch.int16, device=self.device)
+            self._stream_length = visible.shape[1]
             return visible, hidden_from, draws
         hidden_from = cursor + self.lookahead
         length = int(hidden_from.max())
@@ -331,13 +346,15 @@ class MCTS(TensorDictModuleBase):
         M = hidden_count(self.bin_size, root.get("packed_volume"), self.item_model,
                          extra=self.buffer_size)
         draws = self.item_model.sample((R, self.simulations + 1, M), generator=self.generator)
-        return visible, hidden_from, draws
+        self._stream_length = max(visible.shape[1], length + M)  # the same for every simulation
+        return visible, hidden_from, draws.to(self.device)
 
     def _stream_td(self, root: TensorDictBase, visible: Tensor, hidden_from: Tensor, draws: Tensor,
                    sim: int) -> TensorDictBase:
         """Root states holding the stream of simulation ``sim`` (0 = the baseline's)."""
         td = root.clone(False)
-        td.set("sequence", simulated_sequence(visible, hidden_from, draws[:, sim], self.item_model))
+        td.set("sequence", simulated_sequence(visible, hidden_from, draws[:, sim], self.item_model,
+                                              self._stream_length))
         return td
 
     def _root_prior(self, root: TensorDictBase, heuristic_action: Tensor) -> Tensor:
@@ -346,7 +363,7 @@ class MCTS(TensorDictModuleBase):
             mask = root.get("action_mask")
             seed = int(torch.randint(0, 2**62, (1,), generator=self.generator))
             gamma = np.random.default_rng(seed).gamma(self.dirichlet_alpha, size=tuple(mask.shape))
-            noise = torch.from_numpy(gamma) * mask
+            noise = torch.from_numpy(gamma).to(mask.device) * mask
             noise = noise / noise.sum(-1, keepdim=True).clamp(min=1e-300)
             prior = (1 - self.dirichlet_fraction) * prior + self.dirichlet_fraction * noise
         return prior
@@ -361,7 +378,7 @@ class MCTS(TensorDictModuleBase):
             heuristic_action = self.baseline_policy(states.clone(False)).get("action")
         count = mask.sum(-1, keepdim=True).clamp(min=1)
         prior = torch.where(mask, (1.0 - self.heuristic_prior) / count.double(), 0.0)
-        rows = torch.arange(mask.shape[0])
+        rows = torch.arange(mask.shape[0], device=mask.device)
         prior[rows, heuristic_action] += self.heuristic_prior
         return prior
 
@@ -374,23 +391,25 @@ class MCTS(TensorDictModuleBase):
 
     def _search_torch(self, tree: Tree, root, visible, hidden_from, draws, base_volume,
                       root_first: Tensor | None) -> Tensor:
-        R = root.shape[0]
-        rows = torch.arange(R)
+        R, dev = root.shape[0], self.device
+        rows = torch.arange(R, device=dev)
         V = float(np.prod(self.bin_size))
         oracle_stream = self._stream_td(root, visible, hidden_from, draws, 0) if self.oracle else None
-        paired_volume = torch.zeros(R, dtype=torch.float64)
+        paired_volume = torch.zeros(R, dtype=torch.float64, device=dev)
         for s in range(self.simulations):
             state = oracle_stream.clone(False) if self.oracle else self._stream_td(
                 root, visible, hidden_from, draws, s + 1)
             if root_first is not None:  # the baseline on this simulation's stream
                 base_volume = rollout(self.model, state, self.baseline_policy).double()
                 paired_volume += base_volume
-            node = torch.zeros(R, dtype=torch.long)
-            leaf = torch.zeros(R, dtype=torch.long)
-            is_new = torch.zeros(R, dtype=torch.bool)
-            terminal = torch.zeros(R, dtype=torch.bool)
-            active = torch.ones(R, dtype=torch.bool)
+            node = torch.zeros(R, dtype=torch.long, device=dev)
+            leaf = torch.zeros(R, dtype=torch.long, device=dev)
+            is_new = torch.zeros(R, dtype=torch.bool, device=dev)
+            terminal = torch.zeros(R, dtype=torch.bool, device=dev)
+            active = torch.ones(R, dtype=torch.bool, device=dev)
             mask = state.get("action_mask")
+            # read-backs a tree level (host syncs on a GPU): active.any(), the new rows'
+            # indices, and the model's step; masks are applied by index or torch.where
             while bool(active.any()):
                 action = torch.where(active, select_action(tree, node, mask, self.c_puct), 0)
                 state.set("action", action)
@@ -399,25 +418,25 @@ class MCTS(TensorDictModuleBase):
                 mask = nxt.get("action_mask")
                 ends = ~mask.any(-1)
                 child = tree.children_index[rows, node, action].long()
-                new = active & (child < 0)
-                if bool(new.any()):
+                new = (active & (child < 0)).nonzero().squeeze(-1)
+                if new.numel():
                     expand(tree, rows[new], node[new], action[new], s + 1, nxt.get("reward")[new, 0])
                     leaf[new] = s + 1
-                    is_new |= new
+                    is_new[new] = True
                     terminal[new] = ends[new]
                 old = active & (child >= 0)
                 node = torch.where(old, child, node)
                 stop = old & ends
-                leaf[stop] = child[stop]
+                leaf = torch.where(stop, child, leaf)
                 terminal |= stop
                 active = old & ~ends
                 state = nxt
             state.set("done", terminal[:, None].clone())
             final = state.get("packed_volume").double()
             score = (final - base_volume) / V
-            grow = is_new & ~terminal
-            if bool(grow.any()):
-                leaves = state[grow.nonzero().squeeze(-1)]
+            grow = (is_new & ~terminal).nonzero().squeeze(-1)
+            if grow.numel():
+                leaves = state[grow]
                 tree.children_prior[rows[grow], s + 1] = self._prior(leaves, None)
                 score[grow] = self._evaluate(leaves, base_volume[grow])
             backward(tree, rows, leaf, score)
@@ -429,7 +448,8 @@ class MCTS(TensorDictModuleBase):
         if self.leaf_eval == "value":
             return value_scores(self.value_net, leaves, self.value_key, self.network_dtype)
         k = self.rollouts_per_leaf
-        copies = leaves if k == 1 else leaves[torch.arange(leaves.shape[0]).repeat_interleave(k)]
+        copies = leaves if k == 1 else leaves[
+            torch.arange(leaves.shape[0], device=leaves.device).repeat_interleave(k)]
         final = rollout(self.model, copies, self.rollout_policy).double()
         score = (final - base_volume.repeat_interleave(k)) / V
         return score.reshape(-1, k).mean(-1)

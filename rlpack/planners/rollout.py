@@ -46,12 +46,14 @@ class EnvModel:
     Args:
         env: a :class:`rlpack.envs.PackingEnv` (its bin, buffer, rotations,
             lookahead, rules and backend are used; its item source is not).
+        device: where the stepped states live (default: the env's device); the
+            model's outputs claim this device, so it must be the states' own.
     """
 
-    def __init__(self, env):
+    def __init__(self, env, device: str | torch.device | None = None):
         self.config = dict(bin_size=env.bin_size, buffer_size=env.buffer_size,
                            rotations=env.rotations, lookahead=env.lookahead, rules=env.rules,
-                           backend=env.backend, device=env.device)
+                           backend=env.backend, device=env.device if device is None else device)
         self.bin_size = tuple(env.bin_size)
         self.lookahead = int(env.lookahead)
         self.num_actions = int(env.num_actions)
@@ -174,9 +176,9 @@ def rollout(model: EnvModel, td: TensorDictBase, policy: Callable[[TensorDictBas
         current = policy(current)
         nxt = model.step(current)
         volume[index] = nxt.get("packed_volume")
-        alive = ~nxt.get("done").reshape(-1)
+        alive = (~nxt.get("done").reshape(-1)).nonzero().squeeze(-1)  # the step's one read-back
+        current = nxt[alive] if alive.numel() < index.numel() else nxt
         index = index[alive]
-        current = nxt[alive] if not bool(alive.all()) else nxt
         steps += 1
     return volume
 

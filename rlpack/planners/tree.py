@@ -156,7 +156,7 @@ def backward(tree: Tree, rows: Tensor, leaf: Tensor, value: Tensor) -> None:
         tree.node_values[rows, node] = (tree.node_values[rows, node] * n + value) / (n + 1)
         tree.node_visits[rows, node] = n + 1
         parent = tree.parents[rows, node]
-        up = parent >= 0
+        up = (parent >= 0).nonzero().squeeze(-1)  # one read-back a level (indices, not masks)
         rows, node, parent, value = rows[up], node[up], parent[up], value[up]
         tree.children_visits[rows, parent, tree.action_from_parent[rows, node]] += 1
         node = parent
