@@ -81,6 +81,20 @@ def ref_place(hm, size, x: int, y: int):
     return hm, z
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--device", default="cpu",
+                     help="torch device for the tests that take one (the `device` fixture: env, "
+                          "models, planner, losses, replay, a tiny alphabpp run); default cpu")
+
+
+@pytest.fixture(scope="session")
+def device(request: pytest.FixtureRequest) -> torch.device:
+    """The ``--device`` the suite was asked to run on (checked: a missing GPU is an error)."""
+    from rlpack.cli import check_device
+
+    return torch.device(check_device(request.config.getoption("--device")))
+
+
 @pytest.fixture(scope="session")
 def ref() -> SimpleNamespace:
     """The per-cell reference: ``rule``, ``cell``, ``feasible``, ``mask``, ``place``."""
