@@ -13,6 +13,10 @@ the mask work models (``W*L*E[w*l]`` cells read per item orientation by the dire
 kernel, ``W*L`` by the sliding window of :mod:`rlpack.envs.window`), plus the direct
 kernel alone at N=1024, (b, k) = (1, 0) up to 64x64, to show what the window saves.
 
+``--device cuda`` steps the env there (the torch mask backend); it needs ``--out`` (the
+committed ``env.json`` holds the CPU figures; ``scripts/gpu_check.sh`` writes both sides
+to ``docs/bench/gpu.json``).
+
 Reference points (issue 2): Zhao et al.'s numpy env ~2,300 steps/s (one env);
 the seed paper's Python simulator 0.13 ms a step. Targets on a 2-core CPU:
 >= 100,000 steps/s at N=1024 for (1, 0), >= 30,000 for (3, 1), < 0.5 ms a step
@@ -31,6 +35,7 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 from rlpack.atomic import write_json
+from rlpack.bench.device import bench_device, device_info, synchronize
 from rlpack.data import resolve_size_range
 from rlpack.envs import PackingEnv, core
 
@@ -39,10 +44,10 @@ BATCHES = [1, 64, 1024]
 
 
 def measure(batch: int, buffer_size: int, rotations: int, seconds: float, backend: str = "auto",
-            bin_size: tuple[int, int, int] = (10, 10, 10)) -> dict:
+            bin_size: tuple[int, int, int] = (10, 10, 10), device: str = "cpu") -> dict:
     """Step one config for about ``seconds``; return steps/s and ms per batched step."""
     env = PackingEnv(batch_size=batch, bin_size=bin_size, buffer_size=buffer_size, rotations=rotations,
-                     generator="rs", seed=0, backend=backend)
+                     generator="rs", seed=0, backend=backend, device=device)
     td = env.reset()
     for _ in range(3):  # warm-up (numba compile, allocator)
         td["action"] = td["action_mask"].long().argmax(-1)
@@ -56,6 +61,7 @@ def measure(batch: int, buffer_size: int, rotations: int, seconds: float, backen
         live = int((~td["done"]).sum())
         start = time.perf_counter()
         td = step_mdp(env.step(td))
+        synchronize(device)
         busy += time.perf_counter() - start
         live_steps += live
         calls += 1
@@ -115,7 +121,12 @@ def main(argv: list[str] | None = None) -> None:
                         help="comma-separated square bin sides, e.g. 10,20,32,64,100 (writes env_scaling.json)")
     parser.add_argument("--note", default="", help="free text stored with the figures (machine load, ...)")
     parser.add_argument("--out", default=None, help="default docs/bench/env.json (env_scaling.json with --bins)")
+    parser.add_argument("--device", default="cpu", help="where the env steps (default cpu)")
     args = parser.parse_args(argv)
+    device = bench_device(parser, args.device)
+    if device.type != "cpu" and (args.out is None or args.bins):
+        parser.error(f"--device {args.device} needs --out (docs/bench/env.json holds the CPU "
+                     "figures) and runs without --bins")
     seconds = 0.5 if args.quick else args.seconds
     torch.set_num_threads(args.threads)
     docs = pathlib.Path(__file__).resolve().parents[2] / "docs/bench"
@@ -136,10 +147,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{'N':>5} {'b':>2} {'k':>2} {'steps/s':>12} {'ms/step':>9}")
     for b, k in CONFIGS:
         for n in BATCHES:
-            row = measure(n, b, k, seconds, args.backend)
+            row = measure(n, b, k, seconds, args.backend, device=str(device))
             rows.append(row)
             print(f"{n:>5} {b:>2} {k:>2} {row['steps_per_s']:>12,.0f} {row['ms_per_step_call']:>9.3f}")
-    write_json(pathlib.Path(args.out or docs / "env.json"), {
+    extra = {} if device.type == "cpu" else device_info(device)  # (the CPU file as it was)
+    write_json(pathlib.Path(args.out or docs / "env.json"), {**extra,
         "benchmark": "PackingEnv.step with mask, RS sequences, first-feasible policy",
         "command": "python -m rlpack.bench.env", "seconds_per_config": seconds,
         "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),

@@ -17,6 +17,11 @@ Figures go to stdout and to ``docs/bench/mcts.json`` (written atomically), with 
 torch thread count and the machine's load average (this machine is shared: figures
 taken under load are lower).
 
+``--device cuda`` runs the network part there (env, search and network on the GPU); the
+heuristic part is the compiled CPU search, so it is skipped. It needs ``--out`` (the
+committed ``mcts.json`` holds the CPU figures; ``scripts/gpu_check.sh`` writes both sides
+to ``docs/bench/gpu.json``).
+
 Reference points (issue 5): the seed paper's 100 simulations in 0.80 s per tree with
 a GPU (125/s); targets here: >= 10,000 simulations/s with heuristic rollouts and
 >= 125/s with the paper-size network.
@@ -34,6 +39,7 @@ import time
 
 import torch
 
+from rlpack.bench.device import bench_device, device_info, synchronize
 from rlpack.envs import PackingEnv
 from rlpack.planners import MCTS
 
@@ -79,11 +85,12 @@ def measure_heuristic(batch: int, buffer_size: int, rotations: int, seconds: flo
 
 
 def measure_network(batch: int, decisions: int, simulations: int = SIMULATIONS,
-                    dtype: torch.dtype | None = torch.bfloat16, oracle: bool = False) -> dict:
+                    dtype: torch.dtype | None = torch.bfloat16, oracle: bool = False,
+                    device: str = "cpu") -> dict:
     """First decision(s) of fresh RS episodes with the paper-size network as prior and rollout."""
     from rlpack.models import from_env, make_policy_value
 
-    env = PackingEnv(batch_size=batch, generator="rs", seed=0)
+    env = PackingEnv(batch_size=batch, generator="rs", seed=0, device=device)
     net = from_env(env, "paper").eval().set_precision(dtype)  # + channels-last with bf16
     prior, _ = make_policy_value(net)
     planner = MCTS(env, simulations=simulations, rollout_policy="prior", prior_net=prior,
@@ -95,6 +102,7 @@ def measure_network(batch: int, decisions: int, simulations: int = SIMULATIONS,
         td = env.reset()
         start = time.perf_counter()
         planner(td)
+        synchronize(device)
         busy += time.perf_counter() - start
     return {"part": "network", "N": batch, "b": 1, "k": 0, "network": "paper (6 conv, 128 planes)",
             "rollout": "prior (sampled)", "dtype": str(dtype).replace("torch.", ""),
@@ -115,9 +123,21 @@ def main(argv: list[str] | None = None) -> None:
                         help="torch threads (default 1: on a busy 2-core CPU, the fastest)")
     parser.add_argument("--fp32", action="store_true", help="no bfloat16 autocast for the network")
     parser.add_argument("--skip-network", action="store_true")
-    parser.add_argument("--out", default=str(pathlib.Path(__file__).resolve().parents[2]
-                                             / "docs/bench/mcts.json"))
+    parser.add_argument("--skip-heuristic", action="store_true")
+    parser.add_argument("--simulations", type=int, default=None,
+                        help="simulations per network decision (default 100; 20 with --quick)")
+    parser.add_argument("--batches", default=",".join(map(str, BATCHES)),
+                        help="comma-separated numbers of trees N (default %(default)s)")
+    parser.add_argument("--device", default="cpu",
+                        help="where the network part runs (default cpu; not cpu: no heuristic part)")
+    parser.add_argument("--out", default=None, help="default docs/bench/mcts.json")
     args = parser.parse_args(argv)
+    device = bench_device(parser, args.device)
+    if device.type != "cpu" and args.out is None:
+        parser.error(f"--device {args.device} needs --out (docs/bench/mcts.json holds the CPU figures)")
+    batches = [int(v) for v in args.batches.split(",")]
+    out_path = pathlib.Path(args.out or pathlib.Path(__file__).resolve().parents[2]
+                            / "docs/bench/mcts.json")
     torch.set_num_threads(args.threads)
     seconds = 0.5 if args.quick else args.seconds
     rows = []
@@ -128,16 +148,18 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{row['part']:>9} {str(row['oracle']):>6} {row['N']:>3} {row['b']:>2} {row['k']:>2} "
               f"{row['simulations_per_s']:>10,.0f} {row['s_per_decision']:>11.3f}", flush=True)
 
-    for b, k in HEURISTIC_CONFIGS:
-        for n in BATCHES:
-            show(measure_heuristic(n, b, k, seconds))
+    if device.type == "cpu" and not args.skip_heuristic:
+        for b, k in HEURISTIC_CONFIGS:
+            for n in batches:
+                show(measure_heuristic(n, b, k, seconds))
     if not args.skip_network:
-        sims = 20 if args.quick else SIMULATIONS
+        sims = args.simulations or (20 if args.quick else SIMULATIONS)
         for oracle in (False, True):
-            for n in BATCHES:
+            for n in batches:
                 show(measure_network(n, args.network_decisions, sims,
-                                     None if args.fp32 else torch.bfloat16, oracle))
-    write_json(pathlib.Path(args.out), {
+                                     None if args.fp32 else torch.bfloat16, oracle, str(device)))
+    extra = {} if device.type == "cpu" else device_info(device)  # (the CPU file as it was)
+    write_json(out_path, {**extra,
         "benchmark": ("MCTS simulations/s: RS episodes, 10x10x10, rules 'paper', 100 simulations "
                       "a decision; non-oracle unless a row says oracle"),
         "command": "python -m rlpack.bench.mcts" + (" --quick" if args.quick else ""),
@@ -146,7 +168,7 @@ def main(argv: list[str] | None = None) -> None:
         "processor": platform.processor(), "python": platform.python_version(),
         "torch": torch.__version__, "results": rows,
     })
-    print(f"wrote {args.out}")
+    print(f"wrote {out_path}")
 
 
 if __name__ == "__main__":
