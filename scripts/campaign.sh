@@ -13,5 +13,6 @@ for cell in "$@"; do
   OMP_NUM_THREADS=1 timeout "${minutes}m" .venv/bin/python recipes/train.py --algo alphabpp \
     --config "recipes/configs/cells/$cell.yaml" --run-dir "runs/$cell" --no-progress \
     --wandb disabled "${resume[@]}" > "runs/$cell.log" 2>&1
-  echo "[campaign] $(date -u +%H:%M:%S) $cell ended rc=$?"
+  rc=$?  # 124: the time limit ended it (network_best.pt is kept)
+  echo "[campaign] $(date -u +%H:%M:%S) $cell ended rc=$rc"
 done
