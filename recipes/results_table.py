@@ -214,15 +214,13 @@ def _top(rows: list[dict], data: str) -> str:
     return f"{_short(top)} {100 * top['cells'][data]['utilization']:.1f}%"
 
 
-PROTOCOL_BIN = (10, 10, 10)  # the seed paper's bin; rows with another "bin" have their own section
-
-
 def _split_bins(docs: list[tuple[pathlib.Path, dict]]) -> tuple[list, list[tuple[str, dict]]]:
-    """``docs`` with only the 10x10x10 protocol rows, and the ``(title, row)`` of other bins."""
+    """``docs`` with only the Zhao-protocol rows, and the ``(title, row)`` of rows with a
+    ``bin`` entry (generated data at any bin, ``recipes/bins_results.py``: own section)."""
     protocol, other = [], []
     for p, d in docs:
         rows = d.get("rows", [])
-        keep = [r for r in rows if tuple(r.get("bin", PROTOCOL_BIN)) == PROTOCOL_BIN]
+        keep = [r for r in rows if "bin" not in r]
         other += [(d.get("title", p.stem), r) for r in rows if r not in keep]
         protocol.append((p, {**d, "rows": keep}))
     return protocol, other
@@ -234,7 +232,8 @@ def _bins_section(rows: list[tuple[str, dict]]) -> list[str]:
         return []
     lines = ["## Larger bins", "",
              "Generated CUT-1 / CUT-2 / RS with item sides scaled to the bin (2..5 at 10 is 4..10 at "
-             "20, 6..16 at 32; `rlpack.data.resolve_size_range`), k=0, b=1, rules \"paper\". Each "
+             "20, 6..16 at 32; `rlpack.data.resolve_size_range`), k=0, b=1, rules \"paper\"; the "
+             "10x10x10 table is the same generated protocol, for reference (not Zhao's files). Each "
              "cell: utilisation ± its standard error, then the paired difference against `best` "
              "on the same sequences (± its standard error; wins/ties/losses). Networks were "
              "trained at 10x10x10 and act zero-shot (`load_network(path, bin_size=...)`: the conv "
