@@ -24,6 +24,8 @@ training summary (stages, updates, frames, minutes from ``runs/CELL``) to
 from __future__ import annotations
 
 import argparse
+import fcntl
+import hashlib
 import json
 import pathlib
 import shlex
@@ -43,6 +45,10 @@ FURTHER = (101, 200)  # 200 further sequences of the same files
 ROWS = pathlib.Path("docs/results/cells.json")
 STUDY = pathlib.Path("docs/studies/cells.json")
 NETWORK_LABEL = "Trained network alone, greedy ({stages}; rlpack, 64x6 nets, CPU)"
+DESCRIPTION = ("Each cell's committed network (docs/results/networks/CELL.pt), trained on "
+               "generated sequences of that data set only and selected on held-out generated "
+               "ones; greedy, non-oracle. Paired figures against 'best' and on Zhao's sequences "
+               "101..300: docs/studies/cells.json.")
 SEARCH_LABEL = ("Non-oracle MCTS, {sims} sims, the cell's trained network as prior and greedy "
                 "rollouts (rlpack)")
 
@@ -58,24 +64,25 @@ def _cell_stats(result, paired: dict | None = None) -> dict:
 
 
 def training_summary(cell: Cell, run_dir: pathlib.Path) -> dict:
-    """Stages, updates, frames and minutes of ``run_dir`` (empty when it is not here)."""
+    """Stages, frames (from the network file's own config) and, when ``run_dir`` holds
+    the run's logs, its minutes, RL updates and supervised agreement."""
     network = load_checkpoint(cell.network_path)
-    summary = {"frames": network.get("frames"), "search_updates": network.get("updates")}
-    if not (run_dir / "config.json").exists():
+    cfg = network.get("config", {})
+    summary = {"frames": network.get("frames"), "search_updates": network.get("updates"),
+               "run_dir": cfg.get("run_dir"), "pretrain_teacher": cfg.get("pretrain_teacher"),
+               "init_network": cfg.get("init_network"), "rl_stage": cfg.get("rl_iterations", 0) > 0,
+               "precision": cfg.get("precision") or "float32",
+               "command": (f"bash scripts/campaign.sh MINUTES {cell.name}  # python recipes/train.py "
+                           f"--algo alphabpp --config recipes/configs/cells/{cell.name}.yaml "
+                           f"--run-dir runs/{cell.name}")}
+    if not _has(run_dir, "time/iteration_s"):
         return summary
-    cfg = json.loads((run_dir / "config.json").read_text())
-    _, rl = read_metric(run_dir, "rl/iterations") if _has(run_dir, "rl/iterations") else ([], [])
     _, secs = read_metric(run_dir, "time/iteration_s")
-    _, acc = (read_metric(run_dir, "pretrain/accuracy") if _has(run_dir, "pretrain/accuracy")
-              else ([], []))
-    summary.update({"run_dir": str(run_dir), "minutes": round(sum(secs) / 60, 1),
-                    "pretrain_teacher": cfg.get("pretrain_teacher"),
-                    "pretrain_accuracy": acc[-1] if acc else None,
-                    "rl_updates": int(rl[-1]) if rl else 0,
-                    "precision": cfg.get("precision", "float32"),
-                    "command": (f"bash scripts/campaign.sh MINUTES {cell.name}  # = python "
-                                f"recipes/train.py --algo alphabpp --config "
-                                f"recipes/configs/cells/{cell.name}.yaml --run-dir {run_dir}")})
+    summary["minutes"] = round(sum(secs) / 60, 1)
+    if _has(run_dir, "rl/iterations"):
+        summary["rl_updates"] = int(read_metric(run_dir, "rl/iterations")[1][-1])
+    if _has(run_dir, "pretrain/accuracy"):
+        summary["pretrain_accuracy"] = read_metric(run_dir, "pretrain/accuracy")[1][-1]
     return summary
 
 
@@ -85,8 +92,9 @@ def _has(run_dir: pathlib.Path, metric: str) -> bool:
 
 def stages_label(summary: dict) -> str:
     """Which stages ran: "supervised + self-critical RL", "... + search loop"."""
-    parts = [name for name, ran in (("supervised", summary.get("pretrain_teacher")),
-                                    ("self-critical RL", summary.get("rl_updates")),
+    parts = [name for name, ran in (("supervised", summary.get("pretrain_teacher")
+                                     or summary.get("init_network")),
+                                    ("self-critical RL", summary.get("rl_stage")),
                                     ("search loop", summary.get("search_updates"))) if ran]
     return " + ".join(parts) or "stages unknown"
 
@@ -122,6 +130,7 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path) -> tuple[dict, 
                rules="paper")
     net = {"checkpoint": str(cell.network_path)}
     out: dict = {"cell": cell.name, "network": str(cell.network_path),
+                 "network_sha256": _file_digest(cell.network_path),
                  "training": training_summary(cell, runs / cell.name)}
     for part, (first, num) in (("test", TEST), ("further", FURTHER)):
         data = load_dataset(f"zhao:{cell.data}", first, num)
@@ -148,6 +157,42 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path) -> tuple[dict, 
     return out
 
 
+def _file_digest(path: pathlib.Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def record(out: dict, command: str) -> None:
+    """Merge one cell's figures into the rows and study files (under a lock, so several
+    processes may score cells side by side)."""
+    cell = CELLS[out["cell"]]
+    search_label = SEARCH_LABEL.format(sims=out["search"]["simulations"]) if "search" in out else None
+    with open(ROWS.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
+            "title": "rlpack trained networks per cell (measured)", "description": DESCRIPTION,
+            "rows": []}
+        study = json.loads(STUDY.read_text()) if STUDY.exists() else {"cells": {}}
+        previous = study["cells"].get(cell.name, {})
+        if "search" not in out:
+            if previous.get("network_sha256") == out["network_sha256"] and "search" in previous:
+                out["search"] = previous["search"]  # same network: its search figures stand
+            else:  # another network: its old search row no longer describes it
+                rows_file["rows"] = _drop_cell(rows_file["rows"], "Non-oracle MCTS", cell)
+        study["cells"][cell.name] = out
+        label = NETWORK_LABEL.format(stages=stages_label(out["training"]))
+        rows_file["rows"] = _drop_cell(rows_file["rows"], "Trained network alone", cell)
+        _merge_row(rows_file["rows"], label, cell,
+                   {**out["test"]["network"], "paired": out["test"]["network_minus_best"]}, command)
+        if search_label is not None:
+            rows_file["rows"] = _drop_cell(rows_file["rows"], "Non-oracle MCTS", cell)
+            _merge_row(rows_file["rows"], search_label, cell,
+                       {**out["search"]["result"], "paired": out["search"]["search_minus_network"]},
+                       command)
+        study["versions"] = versions()
+        write_json(STUDY, study)
+        write_json(ROWS, rows_file)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
@@ -158,33 +203,8 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     set_threads(args.threads)
     command = "python recipes/cell_results.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
-        "title": "rlpack trained networks per cell (measured)",
-        "description": ("Each cell's committed network (docs/results/networks/CELL.pt), trained "
-                        "on generated sequences of that data set only and selected on held-out "
-                        "generated ones; greedy, non-oracle. Paired figures against 'best' and "
-                        "on Zhao's sequences 101..300: docs/studies/cells.json."),
-        "rows": []}
-    study = json.loads(STUDY.read_text()) if STUDY.exists() else {"cells": {}}
     for name in args.cells:
-        cell = CELLS[name]
-        out = score_cell(cell, args.simulations, args.runs)
-        previous = study["cells"].get(name, {})
-        if "search" not in out and previous.get("network") == out["network"] and "search" in previous:
-            out["search"] = previous["search"]  # a network-only rerun keeps the search figures
-        study["cells"][name] = out
-        label = NETWORK_LABEL.format(stages=stages_label(out["training"]))
-        rows_file["rows"] = _drop_cell(rows_file["rows"], "Trained network alone", cell)
-        _merge_row(rows_file["rows"], label, cell,
-                   {**out["test"]["network"], "paired": out["test"]["network_minus_best"]},
-                   command)
-        if "search" in out:
-            _merge_row(rows_file["rows"], SEARCH_LABEL.format(sims=out["search"]["simulations"]),
-                       cell, {**out["search"]["result"],
-                              "paired": out["search"]["search_minus_network"]}, command)
-        study["versions"] = versions()
-        write_json(STUDY, study)
-        write_json(ROWS, rows_file)
+        record(score_cell(CELLS[name], args.simulations, args.runs), command)
     print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
 
 
