@@ -39,6 +39,7 @@ before ``--against`` runs; ``results.json`` is then rewritten with the compariso
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pathlib
 import sys
@@ -105,10 +106,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     look.add_argument("--gif", type=int, default=0, metavar="N", help="animated GIF of the first N episodes")
     look.add_argument("--html", type=int, default=0, metavar="N",
                       help="interactive 3D page of the first N episodes")
+    dist = p.add_argument_group("distributed (Ray; pip install '.[ray]', docs/distributed.md)")
+    dist.add_argument("--workers", type=int, default=1,
+                      help="split each data set's sequences across N Ray workers (default: 1, "
+                           "in this process)")
+    dist.add_argument("--ray-address", default="",
+                      help="Ray cluster to join (auto, HOST:PORT, ray://HOST:PORT); default: a "
+                           "local Ray runtime when --workers > 1")
     p.add_argument("--threads", type=int, default=1,
                    help="torch and numba threads (default: 1; the batched tensors are small, and "
                         "more threads mostly contend)")
     args = p.parse_args(argv)
+    if args.workers < 1:
+        p.error(f"--workers must be >= 1, got {args.workers}")
     if not isinstance(args.policy_kwargs, dict):
         p.error("--policy-kwargs must be a JSON object")
     if args.checkpoint is not None:
@@ -188,21 +198,41 @@ def check_plans(path: pathlib.Path, rules: str) -> int:
     return len(records)
 
 
+def run_policy(args: argparse.Namespace, policy: str, data, policy_kwargs: dict, **kwargs):
+    """:func:`rlpack.evaluation.evaluate` here, or split across Ray workers with
+    ``--workers`` > 1 or ``--ray-address`` (:func:`rlpack.distributed.evaluate_split`)."""
+    if args.workers > 1 or args.ray_address:
+        from rlpack.distributed import evaluate_split
+
+        return evaluate_split(policy, data, args.workers, address=args.ray_address,
+                              policy_kwargs=policy_kwargs or None, **kwargs)
+    return evaluate(policy, data, policy_kwargs=policy_kwargs or None, **kwargs)
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     validate(args)
     set_threads(args.threads)
+    with contextlib.ExitStack() as stack:
+        if args.workers > 1 or args.ray_address:  # one Ray runtime for every cell
+            from rlpack.distributed import ray_runtime
+
+            stack.enter_context(ray_runtime(args.ray_address, args.workers))
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> dict:
     out = pathlib.Path(args.out)
     start = time.perf_counter()
     datasets = [load_dataset(d, args.first, args.num, seed=args.seed, bin_size=args.bin)
                 for d in args.data]
     results = []
     for data in datasets:
-        results.append(evaluate(args.policy, data, bin_size=args.bin, buffer_size=args.buffer_size,
-                                rotations=args.rotations, rules=args.rules,
-                                lookahead=args.lookahead, policy_kwargs=args.policy_kwargs or None,
-                                backend=args.backend, device=args.device,
-                                progress=not args.no_progress))
+        results.append(run_policy(args, args.policy, data, args.policy_kwargs, bin_size=args.bin,
+                                  buffer_size=args.buffer_size, rotations=args.rotations,
+                                  rules=args.rules, lookahead=args.lookahead,
+                                  backend=args.backend, device=args.device,
+                                  progress=not args.no_progress))
     cells = [r.to_json() for r in results]
     env_kw = dict(bin_size=args.bin, buffer_size=args.buffer_size, rotations=args.rotations,
                   rules=args.rules, lookahead=args.lookahead, backend=args.backend,
@@ -214,7 +244,7 @@ def main(argv: list[str] | None = None) -> dict:
                    "buffer_size": args.buffer_size, "rotations": args.rotations,
                    "lookahead": args.lookahead, "rules": args.rules, "backend": args.backend,
                    "device": args.device, "against": args.against,
-                   "against_kwargs": args.against_kwargs},
+                   "against_kwargs": args.against_kwargs, "workers": args.workers},
         "oracle": any(r.oracle for r in results),
         "cells": cells,
         "wall_time_s": time.perf_counter() - start,
@@ -234,7 +264,7 @@ def main(argv: list[str] | None = None) -> dict:
     write_json(out / "results.json", summary)
     if args.against:
         for cell, data, result in zip(cells, datasets, results):
-            other = evaluate(args.against, data, policy_kwargs=args.against_kwargs or None, **env_kw)
+            other = run_policy(args, args.against, data, args.against_kwargs, **env_kw)
             cell["against"] = {"policy": args.against, **other.summary(),
                                "difference": paired_difference(result, other)}
         summary["wall_time_s"] = time.perf_counter() - start
@@ -275,7 +305,9 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
+    from rlpack.distributed import RayNotInstalledError
+
     try:
         main()
-    except (FileNotFoundError, FileExistsError, ValueError) as error:
+    except (FileNotFoundError, FileExistsError, ValueError, RayNotInstalledError) as error:
         sys.exit(f"error: {error}")

@@ -11,6 +11,7 @@ Defaults sit at the top of each algorithm's module (``rlpack/algorithms/*.py``);
     python recipes/train.py --algo acktr --help     # every flag of one, with defaults
     python recipes/train.py --algo acktr --data cut1 --eval-data cut1 --run-dir runs/acktr_cut1
     python recipes/train.py --algo ppo --iterations 2 --run-dir runs/smoke --wandb disabled
+    python recipes/train.py --algo acktr --collector ray --workers 2   # on Ray (docs/distributed.md)
 
 Without ``--run-dir`` the run goes to ``runs/<algo>_<data>``. Evaluate a run's network::
 
@@ -77,8 +78,14 @@ def main(argv: list[str] | None = None) -> dict:
         torch.set_num_threads(cfg.threads)
     algo = make_algorithm(name, cfg)
     print(f"{name}: training on {cfg.data} (bin {cfg.bin_size}, b={cfg.buffer_size}, "
-          f"k={cfg.rotations}), run dir {cfg.run_dir}", flush=True)
-    metrics = train(algo, cfg)
+          f"k={cfg.rotations}), run dir {cfg.run_dir}, collector {cfg.collector} "
+          f"({cfg.workers} worker{'s' if cfg.workers > 1 else ''})", flush=True)
+    try:
+        metrics = train(algo, cfg)
+    finally:  # stops worker processes / Ray actors (and a local Ray runtime the run started)
+        close = getattr(algo, "close", None)
+        if close is not None:
+            close()
     run = pathlib.Path(cfg.run_dir)
     shown = {k: round(v, 4) for k, v in metrics.items() if isinstance(v, float)
              and k.startswith(("eval/", "train/", "loss"))}
@@ -89,7 +96,10 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
+    from rlpack.distributed import RayNotInstalledError, WorkerLostError
+
     try:
         main()
-    except (FileExistsError, FileNotFoundError, ValueError) as error:
+    except (FileExistsError, FileNotFoundError, ValueError, RayNotInstalledError,
+            WorkerLostError) as error:
         sys.exit(f"error: {error}")

@@ -183,7 +183,7 @@ def test_config_errors_are_named():
 
 def test_two_workers_collect_and_sync_weights():
     """MultiSyncCollector: workers build their own planner; weight updates reach them."""
-    algo = AlphaBPP(tiny(workers=2, simulations=1, updates_per_iteration=0))
+    algo = AlphaBPP(tiny(collector="multi", workers=2, simulations=1, updates_per_iteration=0))
     try:
         algo.iteration(0)
         with torch.no_grad():  # a flat prior: one simulation then picks the first feasible action

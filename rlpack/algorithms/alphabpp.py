@@ -3,8 +3,9 @@
 Puche & Lee 2022, sections "Neural Architecture", "Algorithm", "Data augmentation".
 One :meth:`AlphaBPP.iteration` is:
 
-1. **Data generation.** A TorchRL ``Collector`` (or ``MultiSyncCollector`` with
-   ``workers >= 2``) steps ``num_envs`` :class:`~rlpack.envs.PackingEnv` rows for
+1. **Data generation.** A TorchRL ``Collector`` (``collector="local"``; or a
+   ``MultiSyncCollector`` with ``"multi"``, a ``RayCollector`` with ``"ray"``, of
+   ``workers`` processes or Ray actors: :mod:`rlpack.distributed`) steps ``num_envs`` :class:`~rlpack.envs.PackingEnv` rows for
    ``steps_per_iteration`` steps with :class:`SearchPolicy` as its policy: the
    :class:`~rlpack.planners.MCTS` with the current network as prior and as rollout
    policy (actions sampled from it), ``simulations`` simulations per decision,
@@ -49,8 +50,9 @@ buffer (``state_dict()``: storage, priority trees, writer, its sampling generato
 the unfinished episodes' steps, the collector's in-flight env rows and trajectory
 counter, the env's sequence stream, the planner's random stream and the counters;
 :func:`rlpack.training.train` adds the global RNG states. A resumed single-process
-run continues exactly (the tests check bit-equality); with ``workers >= 2`` the
-workers' in-flight episodes are restarted instead.
+run continues exactly (the tests check bit-equality), and so does a ``"ray"`` run
+(each worker's stream position, in-flight rows and random states are checkpointed);
+with ``"multi"`` the workers' in-flight episodes are restarted instead.
 
 Examples:
     >>> cfg = AlphaBPPConfig(bin_size=(4, 4, 4), size_range=(1, 2), num_envs=2, net_width=8,
@@ -87,9 +89,10 @@ from rlpack.planners import MCTS, ItemModel
 from rlpack.planners.rollout import rollout
 from rlpack.policies import HEURISTICS, make_policy
 from rlpack.training import CommonConfig
+from rlpack.training.config import collector_problems
 from rlpack.transforms import SymmetryExpand
 
-from .common import env_settings, make_env, make_eval_set
+from .common import env_settings, make_env, make_eval_set, worker_env
 from .imitation import fit_policy, teacher_steps
 from .self_critical import paired_episodes, self_critical_loss
 
@@ -131,7 +134,6 @@ class AlphaBPPConfig(CommonConfig):
     play: str = "search"  # search (paper): act with the search's move | network: act with the
     #                       greedy network and learn the search's policy at the states the
     #                       network itself reaches (DAgger, Ross et al. 2011)
-    workers: int = 1  # 1 = Collector; >= 2 = MultiSyncCollector with that many processes
     # targets
     keep_episodes: str = "not_worse"  # all | not_worse | better (than the baseline)
     z_scale: float = 1.0  # z = clamp(z_scale * (R - R_baseline) / 10, -1, 1)
@@ -169,7 +171,6 @@ class AlphaBPPConfig(CommonConfig):
             ("simulations", ">= 1", self.simulations >= 1),
             ("num_envs", ">= 1", self.num_envs >= 1),
             ("steps_per_iteration", ">= 1", self.steps_per_iteration >= 1),
-            ("workers", ">= 1", self.workers >= 1),
             ("search_baseline", "in ('episode', 'step')", self.search_baseline in ("episode", "step")),
             ("play", "in ('search', 'network')", self.play in ("search", "network")),
             ("leaf_eval", "in ('rollout', 'value')", self.leaf_eval in ("rollout", "value")),
@@ -204,8 +205,7 @@ class AlphaBPPConfig(CommonConfig):
         if self.pretrain_teacher and self.pretrain_teacher not in HEURISTICS:
             bad.append(f"pretrain_teacher a heuristic {sorted(HEURISTICS)} or '' "
                        f"(got {self.pretrain_teacher!r})")
-        if self.workers > 1 and self.num_envs % self.workers:
-            bad.append(f"num_envs divisible by workers (got {self.num_envs} and {self.workers})")
+        bad += collector_problems(self)
         if bad:
             raise ValueError(f"{type(self).__name__}: need " + "; ".join(bad))
         if self.eval_data == self.data and self.eval_seed == self.seed:
@@ -517,7 +517,7 @@ class AlphaBPP(NetworkAlgorithm):
         if cfg.flush_denormal:
             torch.set_flush_denormal(True)
         torch.manual_seed(cfg.seed)
-        self.env = make_env(cfg, num_envs=cfg.num_envs if cfg.workers == 1 else 1)
+        self.env = make_env(cfg, num_envs=cfg.num_envs if cfg.collector == "local" else 1)
         self.net = make_network(self.env, cfg)
         if cfg.init_network:
             start = load_network(cfg.init_network, cfg.device)
@@ -562,11 +562,17 @@ class AlphaBPP(NetworkAlgorithm):
     def _make_collector(self):
         cfg = self.cfg
         frames = cfg.num_envs * cfg.steps_per_iteration
-        if cfg.workers == 1:
+        if cfg.collector == "local":
             return Collector(self.env, self.policy, frames_per_batch=frames, total_frames=-1,
                              device=cfg.device, auto_register_policy_transforms=False)
-        envs = [functools.partial(_worker_env, cfg, w) for w in range(cfg.workers)]
         factories = [functools.partial(_worker_policy, cfg, w) for w in range(cfg.workers)]
+        if cfg.collector == "ray":  # worker 0 plays the local run's stream, the others their own
+            from rlpack.distributed import RayCollection
+
+            envs = [functools.partial(worker_env, cfg, w) for w in range(cfg.workers)]
+            return RayCollection(envs, factories, self.policy, frames, address=cfg.ray_address,
+                                 device=cfg.device)
+        envs = [functools.partial(_worker_env, cfg, w) for w in range(cfg.workers)]
         # ``policy`` is only read for its weights; each worker builds its own from the factory
         return MultiSyncCollector(envs, self.policy, policy_factory=factories, frames_per_batch=frames,
                                   total_frames=-1, device=cfg.device, cat_results=0)
@@ -622,7 +628,7 @@ class AlphaBPP(NetworkAlgorithm):
         metrics = fit_policy(self.net, data, cfg.pretrain_epochs, cfg.batch_size, cfg.lr,
                              generator=torch.Generator().manual_seed(cfg.seed),
                              lr_decay=cfg.pretrain_lr_decay)
-        if cfg.workers > 1:
+        if cfg.collector != "local":
             self.collector.update_policy_weights_()
         self.pretrained = self._checkpoint_due = True
         return metrics
@@ -643,7 +649,7 @@ class AlphaBPP(NetworkAlgorithm):
         self.rl_optimizer.step()
         self.rl_done += 1
         self.frames_done += int(metrics["rl/steps"])
-        if self.rl_done == cfg.rl_iterations and cfg.workers > 1:
+        if self.rl_done == cfg.rl_iterations and cfg.collector != "local":
             self.collector.update_policy_weights_()
         metrics.update({"rl/loss": float(loss.detach()), "rl/iterations": float(self.rl_done),
                         "time/rl_s": time.perf_counter() - t0})
@@ -677,7 +683,7 @@ class AlphaBPP(NetworkAlgorithm):
         if len(self.replay) >= self.cfg.min_replay and self.cfg.updates_per_iteration:
             runs = [self._update() for _ in range(self.cfg.updates_per_iteration)]
             metrics = {k: sum(r[k] for r in runs) / len(runs) for k in runs[0]}
-            if self.cfg.workers > 1:
+            if self.cfg.collector != "local":
                 self.collector.update_policy_weights_()
         metrics.update(self.episodes.metrics())
         metrics.update({
@@ -714,7 +720,9 @@ class AlphaBPP(NetworkAlgorithm):
                    "generator": self.rl_generator.get_state()},
             "workers": self.cfg.workers,
         }
-        if self.cfg.workers == 1:
+        if self.cfg.collector == "ray":
+            state["ray_workers"] = self.collector.state_dict()
+        if self.cfg.collector == "local":
             state["env"] = {"source_position": self.env.source.position,
                             "rng": self.env.rng.get_state()}
             state["carrier"] = self._carrier().exclude("next").clone().to_dict()
@@ -737,15 +745,18 @@ class AlphaBPP(NetworkAlgorithm):
             self.rl_done = int(state["rl"]["done"])
             self.rl_optimizer.load_state_dict(state["rl"]["optimizer"])
             self.rl_generator.set_state(state["rl"]["generator"])
-        if self.cfg.workers == 1 and state.get("workers", 1) == 1:
+        if self.cfg.collector == "ray":  # the workers continue their episodes: keep their steps
+            self.assembler.load_state_dict(state["assembler"])
+            self.collector.load_state_dict(state["ray_workers"])
+        if self.cfg.collector == "local" and state.get("workers", 1) == 1:
             self.assembler.load_state_dict(state["assembler"])
             self.env.source.position = int(state["env"]["source_position"])
             self.env.rng.set_state(state["env"]["rng"])
             rows = TensorDict(state["carrier"], batch_size=self.env.batch_size)
             self._carrier().update(rows)
             self.collector._traj_pool.load_state_dict(state["traj_pool"])
-        # with workers, in-flight episodes are restarted: their pending steps never finish
-        if self.cfg.workers > 1:
+        # with "multi", in-flight episodes are restarted: their pending steps never finish
+        if self.cfg.collector != "local":
             self.collector.update_policy_weights_()
 
     def close(self) -> None:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 import math
 import os
 import pathlib
@@ -40,7 +41,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
-from torchrl.collectors import Collector
+from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.objectives.value import GAE
 
 from rlpack.data import GENERATORS, find_zhao, make_sequences
@@ -49,10 +50,13 @@ from rlpack.evaluation import Dataset, evaluate, load_dataset
 from rlpack.models import (EnvShape, NetConfig, NetworkPolicy, PackingNet, make_actor_critic,
                            save_checkpoint)
 from rlpack.training import CommonConfig
+from rlpack.training.config import collector_problems
 from rlpack.training.loop import Algorithm
 
 __all__ = ["ActorCriticAlgorithm", "EpisodeWindow", "ModelFreeConfig", "env_settings", "make_env",
-           "make_eval_set", "make_network"]
+           "make_eval_set", "make_network", "worker_env"]
+
+WORKER_SEED_STRIDE = 7919  # worker w of a multi / ray collector seeds torch with seed + this * w
 
 
 @dataclass
@@ -84,6 +88,7 @@ class ModelFreeConfig(CommonConfig):
             ("eval_num", ">= 1", self.eval_num >= 1),
         ]
         bad = [f"{name} {need} (got {getattr(self, name)!r})" for name, need, ok in checks if not ok]
+        bad += collector_problems(self)
         if bad:
             raise ValueError(f"{type(self).__name__}: need " + "; ".join(bad))
         if self.eval_data == self.data and self.data in GENERATORS and self.eval_seed == self.seed:
@@ -129,6 +134,31 @@ def make_env(cfg: ModelFreeConfig, num_envs: int | None = None, seed: int | None
         return PackingEnv(generator=cfg.data, size_range=cfg.size_range,
                           sequence_length=cfg.sequence_length, **kwargs)
     return PackingEnv(sequences=_sequence_file(cfg.data), **kwargs)
+
+
+def worker_env(cfg: CommonConfig, worker: int) -> PackingEnv:
+    """Worker ``worker``'s env for ``collector`` multi / ray, built in the worker.
+
+    ``num_envs // workers`` rows on the training seed's stream, from the worker's own
+    position (:func:`rlpack.distributed.collector.worker_stream_start`: generated
+    sequences ``worker * 2**40, ...``, so no two workers play the same sequence and
+    worker 0 plays what a single-process run plays); the worker's torch RNG (the
+    actor-critic policies sample with it) is seeded ``seed + 7919 * worker`` and
+    ``cfg.threads`` applied.
+    """
+    from rlpack.distributed.collector import worker_stream_start
+
+    if getattr(cfg, "threads", 0):
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed + WORKER_SEED_STRIDE * worker)
+    env = make_env(cfg, num_envs=cfg.num_envs // cfg.workers)
+    env.source.position = worker_stream_start(env.source, worker, cfg.workers)
+    return env
+
+
+def _worker_actor(cfg: ModelFreeConfig, worker: int):
+    """Worker ``worker``'s actor (its weights come from the learner before any batch)."""
+    return make_actor_critic(make_network(make_env(cfg, num_envs=1), cfg))[0]
 
 
 def make_eval_set(cfg: ModelFreeConfig) -> Dataset:
@@ -271,15 +301,12 @@ class ActorCriticAlgorithm(NetworkAlgorithm):
     def __init__(self, cfg: ModelFreeConfig):
         self.cfg = cfg
         torch.manual_seed(cfg.seed)
-        self.env = make_env(cfg)
+        self.env = make_env(cfg, num_envs=cfg.num_envs if cfg.collector == "local" else 1)
         self.net = make_network(self.env, cfg)
         self.actor, self.critic = make_actor_critic(self.net)
         self.advantage = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=self.critic,
                              average_gae=False)
-        self.collector = Collector(self.env, self.actor,
-                                   frames_per_batch=cfg.num_envs * cfg.rollout_steps,
-                                   total_frames=-1, device=cfg.device,
-                                   auto_register_policy_transforms=False)
+        self.collector = self._make_collector()
         self._batches = iter(self.collector)
         self.eval_set = make_eval_set(cfg)
         self.episodes = EpisodeWindow()
@@ -296,6 +323,25 @@ class ActorCriticAlgorithm(NetworkAlgorithm):
     @abc.abstractmethod
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """Update the network from a ``[num_envs, rollout_steps]`` batch holding advantages."""
+
+    def _make_collector(self):
+        """``collector`` local: a ``Collector`` over ``self.env``; multi: a
+        ``MultiSyncCollector``, ray: a :class:`~rlpack.distributed.RayCollection`, both
+        over :func:`worker_env` rows and worker-built actors synced from ``self.actor``."""
+        cfg = self.cfg
+        frames = cfg.num_envs * cfg.rollout_steps
+        if cfg.collector == "local":
+            return Collector(self.env, self.actor, frames_per_batch=frames, total_frames=-1,
+                             device=cfg.device, auto_register_policy_transforms=False)
+        envs = [functools.partial(worker_env, cfg, w) for w in range(cfg.workers)]
+        actors = [functools.partial(_worker_actor, cfg, w) for w in range(cfg.workers)]
+        if cfg.collector == "multi":
+            return MultiSyncCollector(envs, self.actor, policy_factory=actors, frames_per_batch=frames,
+                                      total_frames=-1, device=cfg.device, cat_results=0)
+        from rlpack.distributed import RayCollection
+
+        return RayCollection(envs, actors, self.actor, frames, address=cfg.ray_address,
+                             device=cfg.device)
 
     # ------------------------------------------------------------------ helpers
     def clip_gradients(self) -> float | None:
@@ -318,6 +364,8 @@ class ActorCriticAlgorithm(NetworkAlgorithm):
         t1 = time.perf_counter()
         metrics = self.update(batch)
         self.updates += 1
+        if self.cfg.collector != "local":  # the workers collect the next batch with these weights
+            self.collector.update_policy_weights_()
         metrics.update(self.episodes.metrics())
         metrics["time/collect_s"] = collect_s
         metrics["time/update_s"] = time.perf_counter() - t1
@@ -326,29 +374,45 @@ class ActorCriticAlgorithm(NetworkAlgorithm):
         return metrics
 
     def state_dict(self) -> dict[str, Any]:
-        """Network, optimizer, counters, episode window, env stream and in-flight env rows."""
-        return {"network": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
-                "optimizer": self.optimizer.state_dict(),
-                "frames": self.frames_done, "updates": self.updates,
-                "episodes": self.episodes.state_dict(),
-                "env": {"source_position": self.env.source.position,
-                        "rng": self.env.rng.get_state()},
-                "rollout": self._env_rows().to_dict()}
+        """Network, optimizer, counters, episode window, and the env stream and in-flight env
+        rows (``local``) or each Ray worker's (``ray``; ``multi`` restarts its episodes)."""
+        state = {"network": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
+                 "optimizer": self.optimizer.state_dict(),
+                 "frames": self.frames_done, "updates": self.updates,
+                 "episodes": self.episodes.state_dict()}
+        if self.cfg.collector == "local":
+            state["env"] = {"source_position": self.env.source.position,
+                            "rng": self.env.rng.get_state()}
+            state["rollout"] = self._env_rows().to_dict()
+        elif self.cfg.collector == "ray":
+            state["ray_workers"] = self.collector.state_dict()
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` (the config must describe the same env and network)."""
-        held = int(state["rollout"]["height_map"].shape[0])
-        if held != self.env.batch_size[0]:
-            raise ValueError(f"checkpoint holds {held} env rows, the config has "
-                             f"num_envs={self.cfg.num_envs}")
+        local = self.cfg.collector == "local"
+        if local:
+            held = int(state["rollout"]["height_map"].shape[0])
+            if held != self.env.batch_size[0]:
+                raise ValueError(f"checkpoint holds {held} env rows, the config has "
+                                 f"num_envs={self.cfg.num_envs}")
         self.net.load_state_dict(state["network"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.frames_done, self.updates = int(state["frames"]), int(state["updates"])
         self.episodes.load_state_dict(state["episodes"])
-        self.env.source.position = int(state["env"]["source_position"])
-        self.env.rng.set_state(state["env"]["rng"])
-        rows = TensorDict(state["rollout"], batch_size=self.env.batch_size, device=self.env.device)
-        self._carrier().update(rows)
+        if local:
+            self.env.source.position = int(state["env"]["source_position"])
+            self.env.rng.set_state(state["env"]["rng"])
+            rows = TensorDict(state["rollout"], batch_size=self.env.batch_size, device=self.env.device)
+            self._carrier().update(rows)
+            return
+        if self.cfg.collector == "ray":
+            self.collector.load_state_dict(state["ray_workers"])
+        self.collector.update_policy_weights_()
+
+    def close(self) -> None:
+        """Stop the collector (and its worker processes or Ray actors)."""
+        self.collector.shutdown()
 
     # -------------------------------------------------------------- internals
     def _carrier(self) -> TensorDictBase:

@@ -49,6 +49,10 @@ class CommonConfig:
     # optimisation
     lr: float = 1e-3
     iterations: int = 100
+    # data collection (rlpack.algorithms.common.make_collector; docs/distributed.md)
+    collector: str = "local"  # local (one Collector) | multi (MultiSyncCollector) | ray (RayCollector)
+    workers: int = 1  # processes (multi) or Ray actors (ray); num_envs is split among them
+    ray_address: str = ""  # ray: "" starts a local Ray runtime; auto | HOST:PORT | ray://HOST:PORT joins one
     # run control
     seed: int = 0
     device: str = "cpu"
@@ -57,6 +61,31 @@ class CommonConfig:
     resume: bool = False
     wandb: str = "offline"  # offline | disabled
     progress: bool = True
+
+
+COLLECTORS = ("local", "multi", "ray")
+
+
+def collector_problems(cfg: CommonConfig) -> list[str]:
+    """What is wrong with ``cfg``'s collector fields (empty when nothing), for ``__post_init__``.
+
+    Examples:
+        >>> collector_problems(CommonConfig(collector="ray", workers=3, num_envs=16))
+        ['num_envs divisible by workers (got 16 and 3)']
+    """
+    bad = []
+    if cfg.collector not in COLLECTORS:
+        bad.append(f"collector in {COLLECTORS} (got {cfg.collector!r})")
+    if cfg.workers < 1:
+        bad.append(f"workers >= 1 (got {cfg.workers!r})")
+    elif cfg.collector == "local" and cfg.workers > 1:
+        bad.append(f"collector 'multi' or 'ray' for workers > 1 (got collector 'local' and "
+                   f"{cfg.workers} workers)")
+    elif cfg.num_envs % cfg.workers:
+        bad.append(f"num_envs divisible by workers (got {cfg.num_envs} and {cfg.workers})")
+    if cfg.ray_address and cfg.collector != "ray":
+        bad.append(f"collector 'ray' for ray_address (got collector {cfg.collector!r})")
+    return bad
 
 
 def _flag(name: str) -> str:

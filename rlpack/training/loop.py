@@ -50,7 +50,7 @@ from .logging import RunLogger, csv_sizes, truncate_csv
 #: any other difference from the checkpoint's config is an error
 MAY_CHANGE_ON_RESUME = frozenset({
     "iterations", "resume", "progress", "wandb", "run_dir", "checkpoint_every", "eval_every",
-    "device", "threads", "workers",
+    "device", "threads", "workers", "ray_address",
 })
 _TEMP_FILE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")  # rlpack.atomic's temporary files
 
