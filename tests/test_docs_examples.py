@@ -12,7 +12,7 @@ import re
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PAGES = ["docs/symmetry.md", "docs/environment.md"]
+PAGES = ["docs/symmetry.md", "docs/environment.md", "docs/bins.md"]
 
 
 def python_blocks(page: str) -> list[str]:
