@@ -30,6 +30,10 @@ policy beats another on 100 sequences. ``--against network`` takes
     python recipes/evaluate.py --policy network --checkpoint run/network.pt \
         --data zhao:cut1 --first 1 --num 100 --buffer-size 1 --against best
 
+``--workers N`` splits each data set's sequences across N Ray workers (a local Ray
+runtime, or the cluster at ``--ray-address``; ``pip install '.[ray]'``): the same numbers
+and plans as one process for a deterministic policy (``docs/distributed.md``).
+
 Every option is checked before any work (policies are built once on a one-row env, so a
 missing or unfit checkpoint, a bad ``--device`` or an ``--out`` that is a file fails in
 seconds), and ``results.json`` / ``placements.jsonl`` of the main policy are written
