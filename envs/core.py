@@ -143,17 +143,22 @@ class PlacementStats(NamedTuple):
     fits: Tensor
 
 
+BIN_WINDOW_MAX_CELLS = 144  # 12x12: a 10x10 bin's patches, N=1024, M=6, are 61M entries
+
+
 def _stats_torch(height_map: Tensor, sizes: Tensor, height: int,
                  bin_window: bool | None = None) -> PlacementStats:
     """Reference backend: footprint patches via ``unfold``; works on any device.
 
     The patch window is the largest footprint (read back from the sizes) on the CPU,
-    and the bin's ``W x L`` elsewhere (``bin_window``; the same stats, no host sync).
+    and the bin's ``W x L`` elsewhere (``bin_window``; the same stats, no host sync)
+    while the bin has at most :data:`BIN_WINDOW_MAX_CELLS` cells: the patches hold
+    ``N*M*(W*L)**2`` entries, so a larger bin reads the largest footprint back instead.
     """
     N, W, L = height_map.shape
     w, l, h = sizes.unbind(-1)  # [N, M]
     if bin_window is None:
-        bin_window = height_map.device.type != "cpu"
+        bin_window = height_map.device.type != "cpu" and W * L <= BIN_WINDOW_MAX_CELLS
     if bin_window:
         pw, pl = W, L
     else:
