@@ -73,3 +73,28 @@ def test_committed_network_of_each_cell_acts_feasibly(name):
     live = ~td["done"].squeeze(-1)
     chosen = td["action_mask"].gather(-1, td["action"][..., None]).squeeze(-1)
     assert bool(chosen[live].all()) and int(td["next", "packed_items"][:, -1].min()) > 0
+
+
+def _cell_results():
+    import runpy
+
+    return runpy.run_path(str(ROOT / "recipes" / "cell_results.py"), run_name="recipe")
+
+
+def test_cell_results_labels_stages_and_moves_a_relabelled_cell():
+    recipe = _cell_results()
+    label = recipe["stages_label"]
+    assert label({"pretrain_teacher": "best", "rl_stage": True}) == "supervised + self-critical RL"
+    assert label({"init_network": "x.pt", "rl_stage": True, "search_updates": 5}) == (
+        "supervised + self-critical RL + search loop")
+    rows = []
+    a, b = CELLS["cut1_k0_b1"], CELLS["cut2_k0_b1"]
+    recipe["_merge_row"](rows, "Trained network alone, greedy (A)", a, {"utilization": 0.7}, "c1")
+    recipe["_merge_row"](rows, "Trained network alone, greedy (A)", b, {"utilization": 0.6}, "c2")
+    assert len(rows) == 1 and sorted(rows[0]["cells"]) == ["cut1", "cut2"]
+    rows = recipe["_drop_cell"](rows, "Trained network alone", a)  # cut1 moves to another label
+    recipe["_merge_row"](rows, "Trained network alone, greedy (B)", a, {"utilization": 0.71}, "c3")
+    assert [(r["method"][-3:], sorted(r["cells"])) for r in rows] == [("(A)", ["cut2"]),
+                                                                      ("(B)", ["cut1"])]
+    rows = recipe["_drop_cell"](rows, "Trained network alone", b)
+    assert [r["method"][-3:] for r in rows] == ["(B)"]  # an emptied row goes
