@@ -92,7 +92,9 @@ CAMPAIGN: dict[str, Any] = {
     "updates_per_iteration": 6,
     "lr_step": 3000,
     "lr_gamma": 0.5,
-    "iterations": 1200,
+    "iterations": 1200,  # the run's total: the supervised stage is iteration 1 and each RL
+    #                      update one more, so this caps the RL stage at 1199 updates and no
+    #                      search iteration runs; raise it (e.g. --iterations 5200) for stage 3
     # selection on held-out generated sequences (eval_seed), never a test set
     "eval_every": 25,
     "eval_num": 200,
@@ -125,7 +127,8 @@ def render_config(name: str) -> str:
     header = (f"# Cell {name} of the seed paper's tables: {cell.data}, k={cell.rotations}, "
               f"b={cell.buffer_size}, teacher {cell.teacher!r}.\n"
               "# Generated from rlpack/algorithms/cells.py (python -m rlpack.algorithms.cells);\n"
-              "# edit the table there, not this file. Run it with\n"
+              "# edit the table there, not this file. --iterations caps the whole run (the\n"
+              "# supervised stage and each RL update count one each). Run it with\n"
               f"#   python recipes/train.py --algo alphabpp --config {CONFIG_DIR / (name + '.yaml')} "
               f"--run-dir runs/{name}\n")
     return header + yaml.safe_dump(cell_config(name), sort_keys=False)

@@ -1,6 +1,7 @@
 # Cell cut1_k1_b1 of the seed paper's tables: cut1, k=1, b=1, teacher 'best'.
 # Generated from rlpack/algorithms/cells.py (python -m rlpack.algorithms.cells);
-# edit the table there, not this file. Run it with
+# edit the table there, not this file. --iterations caps the whole run (the
+# supervised stage and each RL update count one each). Run it with
 #   python recipes/train.py --algo alphabpp --config recipes/configs/cells/cut1_k1_b1.yaml --run-dir runs/cut1_k1_b1
 data: cut1
 eval_data: cut1
