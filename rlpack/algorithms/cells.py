@@ -92,9 +92,9 @@ CAMPAIGN: dict[str, Any] = {
     "updates_per_iteration": 6,
     "lr_step": 3000,
     "lr_gamma": 0.5,
-    "iterations": 1200,  # the run's total: the supervised stage is iteration 1 and each RL
-    #                      update one more, so this caps the RL stage at 1199 updates and no
-    #                      search iteration runs; raise it (e.g. --iterations 5200) for stage 3
+    "iterations": 1200,  # the run's total: iteration 1 is the supervised stage and the first
+    #                      RL update, each later update one more: 1200 RL updates and no
+    #                      search iteration; raise it (e.g. --iterations 5200) for stage 3
     # selection on held-out generated sequences (eval_seed), never a test set
     "eval_every": 25,
     "eval_num": 200,
