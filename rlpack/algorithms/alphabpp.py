@@ -74,7 +74,6 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
@@ -86,14 +85,15 @@ from rlpack.models import (PRECISIONS, EnvShape, NetConfig, PackingNet, load_net
                            resolve_precision)
 from rlpack.objectives import AlphaBPPLoss
 from rlpack.planners import MCTS, ItemModel
-from rlpack.planners.rollout import rollout
 from rlpack.policies import HEURISTICS, make_policy
 from rlpack.training import CommonConfig
 from rlpack.training.config import collector_problems
 from rlpack.transforms import SymmetryExpand
 
 from .common import env_settings, make_env, make_eval_set, worker_env
+from .episodes import EpisodeAssembler, _RecentEpisodes
 from .imitation import fit_policy, teacher_steps
+from .search_policy import NetworkModule, SearchPolicy
 from .self_critical import paired_episodes, self_critical_loss
 
 __all__ = ["AlphaBPP", "AlphaBPPConfig", "EpisodeAssembler", "NetworkModule", "SearchPolicy"]
@@ -211,234 +211,6 @@ class AlphaBPPConfig(CommonConfig):
         if self.eval_data == self.data and self.eval_seed == self.seed:
             raise ValueError(f"eval_seed ({self.eval_seed}) equals the training seed: the held-out "
                              f"{self.data!r} sequences would be training sequences")
-
-
-# ------------------------------------------------------------------------ search policy
-class NetworkModule(TensorDictModuleBase):
-    """One head of a :class:`~rlpack.models.PackingNet` as a lean TensorDict module.
-
-    Writes ``logits`` (``head="policy"``) or ``state_value`` (``head="value"``) from
-    the observation keys, on the device and dtype of the input, whatever the net's
-    device (the planner keeps its states on the CPU; the net may sit on a GPU), and
-    optionally under ``torch.autocast(dtype)``. It skips the generic key mapping of
-    ``TensorDictModule``, which costs as much as a small net's forward pass in the
-    search's many small calls.
-
-    Examples:
-        >>> from rlpack.models import EnvShape, PackingNet
-        >>> from rlpack.envs import PackingEnv
-        >>> env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(1, 2))
-        >>> prior = NetworkModule(PackingNet(EnvShape.from_env(env), "tiny"))
-        >>> prior(env.reset())["logits"].shape
-        torch.Size([2, 16])
-    """
-
-    def __init__(self, net: PackingNet, head: str = "policy", dtype: torch.dtype | None = None):
-        super().__init__()
-        if head not in ("policy", "value"):
-            raise ValueError(f"head must be 'policy' or 'value', got {head!r}")
-        self.net = net
-        self.head = head
-        self.dtype = dtype
-        self.in_keys = observation_keys(net)
-        self.out_keys = ["logits" if head == "policy" else "state_value"]
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        device = self.net.policy_head.weight.device
-        obs = [tensordict.get(k) for k in self.in_keys]
-        home = obs[0].device
-        with torch.autocast(device.type, dtype=self.dtype or torch.float32,
-                            enabled=self.dtype is not None):
-            inputs = [o.to(device) for o in obs]
-            out = (self.net.policy_logits(*inputs) if self.head == "policy"
-                   else self.net.state_value(*inputs))
-        tensordict.set(self.out_keys[0], out.float().to(home))
-        return tensordict
-
-
-class SearchPolicy(TensorDictModuleBase):
-    """The MCTS as a collector policy, with one baseline per episode (the paper's).
-
-    At an episode's first decision (``packed_items == 0``) the planner's greedy
-    baseline policy (the network's argmax) plays the row's true sequence to the end
-    from the reset state; its return (reward units, at most 10) is written as
-    ``episode_baseline`` and, being a root key, is carried by the collector to the
-    episode's later steps. The search gets it as ``baseline_return``
-    (``search_baseline="episode"``) or computes its own greedy rollout from each
-    state (``"step"``). The planner itself only sees its own input copy, so its
-    ``baseline_return`` output never leaks into the next step (a carried
-    ``baseline_return`` would otherwise outlive the row's reset).
-
-    Writes ``action``, ``mcts_policy``, ``root_value`` and ``episode_baseline``.
-
-    With ``play="network"`` the written ``action`` is the baseline policy's (the greedy
-    network's) instead of the search's, while ``mcts_policy`` stays the search's: the
-    targets are then labelled at the states the network reaches (DAgger).
-
-    Args:
-        mcts: the planner (built with the network as ``prior_net``).
-        search_baseline: ``"episode"`` or ``"step"``.
-        play: ``"search"`` (the paper) or ``"network"``.
-
-    Examples:
-        >>> from rlpack.envs import PackingEnv
-        >>> from rlpack.models import EnvShape, PackingNet
-        >>> env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(1, 2), generator="cut1")
-        >>> prior = NetworkModule(PackingNet(EnvShape.from_env(env), "tiny"))
-        >>> policy = SearchPolicy(MCTS(env, simulations=4, rollout_policy="prior",
-        ...                            prior_net=prior, oracle=True))
-        >>> td = policy(env.reset())
-        >>> td["mcts_policy"].shape, bool((td["episode_baseline"] > 0).all())
-        (torch.Size([2, 16]), True)
-    """
-
-    def __init__(self, mcts: MCTS, search_baseline: str = "episode", play: str = "search"):
-        super().__init__()
-        if search_baseline not in ("episode", "step"):
-            raise ValueError(f"search_baseline must be 'episode' or 'step', got {search_baseline!r}")
-        if play not in ("search", "network"):
-            raise ValueError(f"play must be 'search' or 'network', got {play!r}")
-        self.mcts = mcts
-        self.search_baseline = search_baseline
-        self.play = play
-        self.in_keys = list(dict.fromkeys(list(mcts.in_keys) + ["sequence", "buffer_index", "done"]))
-        self.out_keys = ["action", "mcts_policy", "root_value", "episode_baseline"]
-        self._extra = ("placed_item", "placed_size", "placed_position")
-
-    def greedy_return(self, tensordict: TensorDictBase) -> Tensor:
-        """Return (reward units) of the baseline policy played from each row to its end."""
-        volume = rollout(self.mcts.model, tensordict, self.mcts.baseline_policy)  # reads a copy
-        return volume.float() * (10.0 / math.prod(self.mcts.bin_size))
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        N = tensordict.shape[0]
-        device = tensordict.get("action_mask").device
-        start = tensordict.get("packed_items").reshape(N) == 0
-        base = tensordict.get("episode_baseline", None)
-        base = torch.zeros(N, device=device) if base is None else base.reshape(N).float().clone()
-        if bool(start.any()):
-            rows = start.nonzero().squeeze(-1)
-            with torch.no_grad():
-                base[rows] = self.greedy_return(tensordict[rows]).to(device)
-        keys = [k for k in list(self.mcts.in_keys) + list(self._extra) + ["done"]
-                if k in tensordict.keys()]
-        search_td = tensordict.select(*keys)
-        if self.search_baseline == "episode":
-            search_td.set("baseline_return", base)
-        out = self.mcts(search_td)
-        for key in ("action", "mcts_policy", "root_value"):
-            tensordict.set(key, out.get(key))
-        if self.play == "network":
-            with torch.no_grad():
-                played = self.mcts.baseline_policy(tensordict.select(*self.mcts.baseline_policy.in_keys))
-            tensordict.set("action", played.get("action").to(device))
-        tensordict.set("episode_baseline", base)
-        return tensordict
-
-
-# -------------------------------------------------------------------- episode assembly
-class EpisodeAssembler:
-    """Keep collected steps until their episode ends, then label them with ``z``.
-
-    Steps are matched to episodes by the collector's ``("collector", "traj_ids")``,
-    so an episode may span any number of batches (and workers). The episode return
-    is ``10 * packed_volume / V`` at its last step (the sum of the env's rewards);
-    the baseline is the ``episode_baseline`` the steps carry.
-
-    Args:
-        keys: the step entries to keep (observation, mask, MCTS policy).
-        bin_volume: ``W * L * H``.
-        z_scale: ``z = clamp(z_scale * (R - R_baseline) / 10, -1, 1)``.
-
-    Examples:
-        >>> asm = EpisodeAssembler(["height_map"], bin_volume=8)
-        >>> batch = TensorDict({"height_map": torch.zeros(1, 2, 2, 2),
-        ...     "episode_baseline": torch.full((1, 2), 5.0),
-        ...     ("collector", "traj_ids"): torch.tensor([[7, 7]]),
-        ...     ("next", "done"): torch.tensor([[[False], [True]]]),
-        ...     ("next", "packed_volume"): torch.tensor([[2, 6]]),
-        ...     ("next", "packed_items"): torch.tensor([[1, 2]])}, batch_size=[1, 2])
-        >>> steps, episodes = asm.add(batch)
-        >>> steps["z"].tolist(), episodes["return"].tolist(), len(asm.pending)
-        ([0.25, 0.25], [7.5], 0)
-    """
-
-    def __init__(self, keys: list[str], bin_volume: int, z_scale: float = 1.0):
-        self.keys = list(keys)
-        self.bin_volume = int(bin_volume)
-        self.z_scale = float(z_scale)
-        self.pending: TensorDictBase | None = None
-
-    def add(self, batch: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
-        """Take a collected batch; return ``(finished steps with z, finished episodes)``.
-
-        Finished steps hold :attr:`keys`, ``z`` and ``advantage`` (``R - R_baseline``,
-        reward units); episodes hold ``return``, ``baseline``, ``packed_items``.
-        """
-        flat = batch.reshape(-1)
-        steps = flat.select(*self.keys)
-        steps.set("traj", flat.get(("collector", "traj_ids")).reshape(-1).long())
-        steps.set("baseline", flat.get("episode_baseline").reshape(-1).float())
-        if self.pending is not None and self.pending.shape[0]:
-            steps = torch.cat([self.pending, steps.to(self.pending.device)], 0)
-        done = flat.get(("next", "done")).reshape(-1)
-        ids = flat.get(("collector", "traj_ids")).reshape(-1).long()[done]
-        returns = flat.get(("next", "packed_volume")).reshape(-1)[done].float() * (10.0 / self.bin_volume)
-        episodes = TensorDict({
-            "return": returns,
-            "baseline": flat.get("episode_baseline").reshape(-1)[done].float(),
-            "packed_items": flat.get(("next", "packed_items")).reshape(-1)[done],
-        }, batch_size=[int(done.sum())])
-        order = ids.argsort()
-        ids, returns_sorted = ids[order].to(steps.device), returns[order].to(steps.device)
-        traj = steps.get("traj")
-        finished = torch.isin(traj, ids)
-        self.pending = steps[~finished]
-        out = steps[finished]
-        episode_return = returns_sorted[torch.searchsorted(ids, out.get("traj"))]
-        advantage = episode_return - out.get("baseline")
-        out.set("advantage", advantage)
-        out.set("z", (self.z_scale * advantage / 10.0).clamp(-1.0, 1.0))
-        return out.exclude("traj", "baseline"), episodes
-
-    def state_dict(self) -> dict[str, Any]:
-        """The unfinished steps (as a plain dict of tensors)."""
-        return {"pending": None if self.pending is None else self.pending.to_dict()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict`."""
-        pending = state["pending"]
-        self.pending = None if pending is None else TensorDict(
-            pending, batch_size=[len(pending["traj"])])
-
-
-class _RecentEpisodes:
-    """Per-episode numbers of the last ``size`` finished episodes (for the logs)."""
-
-    FIELDS = ("utilization", "baseline_utilization", "packed_items", "beat", "kept")
-
-    def __init__(self, size: int = 100):
-        self.size = int(size)
-        self.values = {f: torch.zeros(0, dtype=torch.float64) for f in self.FIELDS}
-        self.count = 0
-
-    def add(self, **values: Tensor) -> None:
-        for f in self.FIELDS:
-            self.values[f] = torch.cat([self.values[f], values[f].double().cpu()])[-self.size:]
-        self.count += len(values[self.FIELDS[0]])
-
-    def metrics(self) -> dict[str, float]:
-        out = {"train/episodes": float(self.count)}
-        if len(self.values["utilization"]):
-            out.update({f"train/{f}": float(v.mean()) for f, v in self.values.items()})
-        return out
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"values": {k: v.clone() for k, v in self.values.items()}, "count": self.count}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.values = {k: v.clone() for k, v in state["values"].items()}
-        self.count = int(state["count"])
 
 
 # --------------------------------------------------------------------------- algorithm

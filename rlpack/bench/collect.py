@@ -4,7 +4,7 @@ Run ``python -m rlpack.bench.collect``. For two collections, each with
 ``collector`` local (1 process), multi (``MultiSyncCollector``) and ray
 (:class:`~rlpack.distributed.RayCollection` on a local Ray runtime) at 1 and 2 workers:
 
-* ``alphabpp``: the search collection (:class:`~rlpack.algorithms.alphabpp.SearchPolicy`,
+* ``alphabpp``: the search collection (:class:`~rlpack.algorithms.search_policy.SearchPolicy`,
   oracle MCTS with network rollouts), cut1, 10x10x10, b=1, 64x4 nets;
 * ``acktr``: the actor-critic collection of ACKTR's defaults (sampled network actions),
   with its K-FAC update between batches (not timed) and the weight sync after it.
