@@ -53,14 +53,11 @@ SEARCH_LABEL = ("Non-oracle MCTS, {sims} sims, the cell's trained network as pri
                 "rollouts (rlpack)")
 
 
-def _cell_stats(result, paired: dict | None = None) -> dict:
+def _cell_stats(result) -> dict:
     s = result.summary()
-    out = {"packed_items": s["mean"]["packed_items"], "utilization": s["mean"]["utilization"],
-           "stderr_utilization": s["stderr"]["utilization"], "episodes": s["episodes"],
-           "wall_time_s": result.wall_time}
-    if paired is not None:
-        out["paired"] = paired
-    return out
+    return {"packed_items": s["mean"]["packed_items"], "utilization": s["mean"]["utilization"],
+            "stderr_utilization": s["stderr"]["utilization"], "episodes": s["episodes"],
+            "wall_time_s": result.wall_time}
 
 
 def training_summary(cell: Cell, run_dir: pathlib.Path) -> dict:
