@@ -17,13 +17,21 @@ training summary (stages, updates, frames, minutes from ``runs/CELL``) to
 ``docs/studies/cells.json``; ``docs/results.md`` is regenerated afterwards with
 ``python recipes/results_table.py --render-only``.
 
+A network that continued from another (its config's ``init_network``: a further RL
+stage, or the paper's search loop as the last stage) is also paired against the network
+it started from, on both sets, and its training summary keeps the earlier run's as
+``earlier``. ``--network PATH`` scores another network file in a cell's place (one cell;
+e.g. a search-loop run's network before it replaces the committed one)::
+
     python recipes/cell_results.py                              # all cells, no search
     python recipes/cell_results.py --cells cut2_k0_b3 --simulations 100
+    python recipes/cell_results.py --cells cut1_k0_b1 --network runs/search_cut1_k0_b1/network_best.pt
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import fcntl
 import hashlib
 import json
@@ -33,7 +41,8 @@ import sys
 
 import torch
 
-from rlpack.algorithms.cells import CELLS, Cell
+from rlpack.algorithms.alphabpp import AlphaBPPConfig
+from rlpack.algorithms.cells import CELLS, Cell, cell_config
 from rlpack.atomic import write_json
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads, versions
 from rlpack.models import load_checkpoint
@@ -45,6 +54,9 @@ FURTHER = (101, 200)  # 200 further sequences of the same files
 ROWS = pathlib.Path("docs/results/cells.json")
 STUDY = pathlib.Path("docs/studies/cells.json")
 NETWORK_LABEL = "Trained network alone, greedy ({stages}; rlpack, 64x6 nets, CPU)"
+ALPHABPP_LABEL = "AlphaBPP network, greedy ({stages}; rlpack, 64x6 nets, CPU)"  # last stage: search loop
+RUN_CONTROL = {"run_dir", "iterations", "eval_every", "checkpoint_every", "progress", "wandb",
+               "threads", "device", "workers"}  # config keys that do not change what is learnt
 DESCRIPTION = ("Each cell's committed network (docs/results/networks/CELL.pt), trained on "
                "generated sequences of that data set only and selected on held-out generated "
                "ones; greedy, non-oracle. Paired figures against 'best' and on Zhao's sequences "
@@ -60,18 +72,17 @@ def _cell_stats(result) -> dict:
             "wall_time_s": result.wall_time}
 
 
-def training_summary(cell: Cell, run_dir: pathlib.Path) -> dict:
-    """Stages, frames (from the network file's own config) and, when ``run_dir`` holds
-    the run's logs, its minutes, RL updates and supervised agreement."""
-    network = load_checkpoint(cell.network_path)
+def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path) -> dict:
+    """Stages, frames (from the network file's own config), the command that made it and,
+    when its run dir (``runs / NAME``, NAME from the config's ``run_dir``) holds the
+    run's logs, its minutes, RL updates, supervised agreement and held-out curve."""
+    network = load_checkpoint(network_path)
     cfg = network.get("config", {})
     summary = {"frames": network.get("frames"), "search_updates": network.get("updates"),
                "run_dir": cfg.get("run_dir"), "pretrain_teacher": cfg.get("pretrain_teacher"),
                "init_network": cfg.get("init_network"), "rl_stage": cfg.get("rl_iterations", 0) > 0,
-               "precision": cfg.get("precision") or "float32",
-               "command": (f"bash scripts/campaign.sh MINUTES {cell.name}  # python recipes/train.py "
-                           f"--algo alphabpp --config recipes/configs/cells/{cell.name}.yaml "
-                           f"--run-dir runs/{cell.name}")}
+               "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg)}
+    run_dir = runs / pathlib.Path(cfg.get("run_dir") or cell.name).name
     if not _has(run_dir, "time/iteration_s"):
         return summary
     _, secs = read_metric(run_dir, "time/iteration_s")
@@ -80,7 +91,26 @@ def training_summary(cell: Cell, run_dir: pathlib.Path) -> dict:
         summary["rl_updates"] = int(read_metric(run_dir, "rl/iterations")[1][-1])
     if _has(run_dir, "pretrain/accuracy"):
         summary["pretrain_accuracy"] = read_metric(run_dir, "pretrain/accuracy")[1][-1]
+    if _has(run_dir, "eval/utilization"):
+        summary["held_out_curve"] = [list(p) for p in zip(*read_metric(run_dir, "eval/utilization"))]
     return summary
+
+
+def _command(cell: Cell, cfg: dict) -> str:
+    """The train.py command: the cell's config file plus the flags this run changed."""
+    base = {**dataclasses.asdict(AlphaBPPConfig()), **cell_config(cell.name)}
+    flags = []
+    for key, value in cfg.items():
+        if key in RUN_CONTROL or key not in base or base[key] == value or (
+                isinstance(value, list) and tuple(value) == tuple(base[key])):
+            continue
+        flag = "--" + key.replace("_", "-")
+        flags.append(f"{flag} {' '.join(map(str, value))}" if isinstance(value, list)
+                     else (flag if value is True else f"--no-{flag[2:]}" if value is False
+                           else f"{flag} {shlex.quote(str(value))}"))
+    return " ".join([f"python recipes/train.py --algo alphabpp --config "
+                     f"recipes/configs/cells/{cell.name}.yaml", *flags,
+                     f"--run-dir {cfg.get('run_dir') or 'runs/' + cell.name}"])
 
 
 def _has(run_dir: pathlib.Path, metric: str) -> bool:
@@ -88,12 +118,20 @@ def _has(run_dir: pathlib.Path, metric: str) -> bool:
 
 
 def stages_label(summary: dict) -> str:
-    """Which stages ran: "supervised + self-critical RL", "... + search loop"."""
-    parts = [name for name, ran in (("supervised", summary.get("pretrain_teacher")
-                                     or summary.get("init_network")),
-                                    ("self-critical RL", summary.get("rl_stage")),
-                                    ("search loop", summary.get("search_updates"))) if ran]
+    """Which stages ran: "supervised + self-critical RL", "... + search loop" (a run that
+    continued another counts the earlier run's stages too)."""
+    earlier = summary.get("earlier") or {}
+    parts = [name for name, ran in (
+        ("supervised", summary.get("pretrain_teacher") or summary.get("init_network")),
+        ("self-critical RL", summary.get("rl_stage") or earlier.get("rl_stage")),
+        ("search loop", summary.get("search_updates"))) if ran]
     return " + ".join(parts) or "stages unknown"
+
+
+def network_label(summary: dict) -> str:
+    """The row's method name; "AlphaBPP" only when the last stage was the search loop."""
+    label = ALPHABPP_LABEL if summary.get("search_updates") else NETWORK_LABEL
+    return label.format(stages=stages_label(summary))
 
 
 def _drop_cell(rows: list[dict], prefix: str, cell: Cell) -> list[dict]:
@@ -121,14 +159,24 @@ def _merge_row(rows: list[dict], method: str, cell: Cell, stats: dict, command: 
     row.setdefault("commands", {})[cell.data] = command
 
 
-def score_cell(cell: Cell, simulations: int, runs: pathlib.Path) -> tuple[dict, dict]:
-    """Network alone (test + further, paired with ``best``) and, optionally, under search."""
+def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
+               network_path: pathlib.Path | None = None) -> tuple[dict, dict]:
+    """Network alone (test + further, paired with ``best`` and, when it continued from
+    another network, with that one) and, optionally, under search."""
+    network_path = network_path or cell.network_path
     env = dict(bin_size=(10, 10, 10), buffer_size=cell.buffer_size, rotations=cell.rotations,
                rules="paper")
-    net = {"checkpoint": str(cell.network_path)}
-    out: dict = {"cell": cell.name, "network": str(cell.network_path),
-                 "network_sha256": _file_digest(cell.network_path),
-                 "training": training_summary(cell, runs / cell.name)}
+    net = {"checkpoint": str(network_path)}
+    training = training_summary(cell, network_path, runs)
+    digest = _file_digest(network_path)
+    previous = _study().get("cells", {}).get(cell.name, {})
+    if previous.get("network_sha256") == digest and "minutes" not in training:
+        training = previous["training"]  # same network, its run's logs are gone: keep them
+    start = pathlib.Path(training.get("init_network") or "")
+    if training.get("init_network") and previous.get("network_sha256") == _file_digest_or(start):
+        training["earlier"] = previous["training"]
+    out: dict = {"cell": cell.name, "network": str(network_path), "network_sha256": digest,
+                 "training": training, "committed": network_path == cell.network_path}
     for part, (first, num) in (("test", TEST), ("further", FURTHER)):
         data = load_dataset(f"zhao:{cell.data}", first, num)
         alone = evaluate("network", data, policy_kwargs=net, **env)
@@ -136,12 +184,18 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path) -> tuple[dict, 
         out[part] = {"sequences": f"zhao:{cell.data} {first}..{first + num - 1}",
                      "network": _cell_stats(alone), "best": _cell_stats(best),
                      "network_minus_best": paired_difference(alone, best)}
+        line = (f"{cell.name} {part:>7}: network {alone.summary()['mean']['utilization']:.4f} "
+                f"best {best.summary()['mean']['utilization']:.4f} paired "
+                f"{out[part]['network_minus_best']['mean'] * 100:+.2f} "
+                f"± {out[part]['network_minus_best']['stderr'] * 100:.2f}")
+        if start.is_file():
+            before = evaluate("network", data, policy_kwargs={"checkpoint": str(start)}, **env)
+            out[part]["start"] = _cell_stats(before)
+            out[part]["network_minus_start"] = paired_difference(alone, before)
+            line += f"; vs its start {out[part]['network_minus_start']['mean'] * 100:+.2f}"
         if part == "test":
             test_alone, test_data = alone, data
-        print(f"{cell.name} {part:>7}: network {alone.summary()['mean']['utilization']:.4f} "
-              f"best {best.summary()['mean']['utilization']:.4f} paired "
-              f"{out[part]['network_minus_best']['mean'] * 100:+.2f} "
-              f"± {out[part]['network_minus_best']['stderr'] * 100:.2f}", flush=True)
+        print(line, flush=True)
     if simulations:
         search = evaluate("mcts", test_data, policy_kwargs={
             **net, "simulations": simulations, "rollout_policy": "prior",
@@ -152,6 +206,14 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path) -> tuple[dict, 
         print(f"{cell.name}  search: {search.summary()['mean']['utilization']:.4f} paired vs "
               f"network {out['search']['search_minus_network']['mean'] * 100:+.2f}", flush=True)
     return out
+
+
+def _study() -> dict:
+    return json.loads(STUDY.read_text()) if STUDY.exists() else {"cells": {}}
+
+
+def _file_digest_or(path: pathlib.Path) -> str | None:
+    return _file_digest(path) if path.is_file() else None
 
 
 def _file_digest(path: pathlib.Path) -> str:
@@ -168,16 +230,20 @@ def record(out: dict, command: str) -> None:
         rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
             "title": "rlpack trained networks per cell (measured)", "description": DESCRIPTION,
             "rows": []}
-        study = json.loads(STUDY.read_text()) if STUDY.exists() else {"cells": {}}
-        previous = study["cells"].get(cell.name, {})
+        study = _study()
+        key = cell.name if out["committed"] else f"{cell.name} ({out['network']})"
+        previous = study["cells"].get(key, {})
         if "search" not in out:
             if previous.get("network_sha256") == out["network_sha256"] and "search" in previous:
                 out["search"] = previous["search"]  # same network: its search figures stand
-            else:  # another network: its old search row no longer describes it
+            elif out["committed"]:  # another network: its old search row no longer describes it
                 rows_file["rows"] = _drop_cell(rows_file["rows"], "Non-oracle MCTS", cell)
-        study["cells"][cell.name] = out
-        label = NETWORK_LABEL.format(stages=stages_label(out["training"]))
-        rows_file["rows"] = _drop_cell(rows_file["rows"], "Trained network alone", cell)
+        study["cells"][key] = out
+        label = network_label(out["training"])
+        # the committed network has one row per cell; another file (--network) one per label
+        for prefix in (("Trained network alone", "AlphaBPP network") if out["committed"]
+                       else (label,)):
+            rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell)
         _merge_row(rows_file["rows"], label, cell,
                    {**out["test"]["network"], "paired": out["test"]["network_minus_best"]}, command)
         if search_label is not None:
@@ -196,12 +262,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--simulations", type=int, default=0, help="also the non-oracle search (0: no)")
     p.add_argument("--runs", type=pathlib.Path, default=pathlib.Path("runs"),
                    help="where the cells' run dirs are (training summaries)")
+    p.add_argument("--network", type=pathlib.Path, default=None,
+                   help="score this network file in the cell's place (one --cells only)")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
+    if args.network is not None and len(args.cells) != 1:
+        p.error("--network scores one cell: name it with --cells")
+    if args.network is not None and args.simulations:
+        p.error("--simulations scores the cell's committed network; drop --network")
+    if args.network is not None and not args.network.is_file():
+        p.error(f"--network {args.network}: no such file")
     set_threads(args.threads)
     command = "python recipes/cell_results.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     for name in args.cells:
-        record(score_cell(CELLS[name], args.simulations, args.runs), command)
+        record(score_cell(CELLS[name], args.simulations, args.runs, args.network), command)
     print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
 
 

@@ -296,6 +296,21 @@ def test_init_network_starts_from_a_saved_network(tmp_path):
         a.close()
 
 
+def test_init_network_from_another_bin_size_moves_the_policy(tmp_path):
+    """A 4x4 network starts a 6x5 run: convolutions move, the linear value head is new."""
+    first = AlphaBPP(tiny(seed=1))
+    first.export_network(tmp_path / "net.pt")
+    fresh = AlphaBPP(tiny(seed=2, bin_size=(6, 5, 4)))
+    moved = AlphaBPP(tiny(seed=2, bin_size=(6, 5, 4), init_network=str(tmp_path / "net.pt")))
+    source, target, own = (a.net.state_dict() for a in (first, moved, fresh))
+    for key, value in target.items():
+        expected = own[key] if key.startswith("value_head.") else source[key]
+        assert torch.equal(value, expected), key
+    assert moved.net.state_value(torch.zeros(6, 5), torch.ones(1, 3)).shape == (1,)
+    for a in (first, fresh, moved):
+        a.close()
+
+
 def test_play_network_acts_greedily_and_keeps_the_search_targets():
     from rlpack.models import masked_logits
     algo = AlphaBPP(tiny(play="network", simulations=8))

@@ -98,3 +98,17 @@ def test_cell_results_labels_stages_and_moves_a_relabelled_cell():
                                                                       ("(B)", ["cut1"])]
     rows = recipe["_drop_cell"](rows, "Trained network alone", b)
     assert [r["method"][-3:] for r in rows] == ["(B)"]  # an emptied row goes
+
+
+def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the_command():
+    recipe = _cell_results()
+    rl = {"init_network": "a.pt", "rl_stage": True}
+    assert recipe["network_label"](rl).startswith("Trained network alone, greedy (supervised")
+    search = {"init_network": "a.pt", "search_updates": 40, "earlier": {"rl_stage": True}}
+    assert recipe["network_label"](search).startswith(
+        "AlphaBPP network, greedy (supervised + self-critical RL + search loop")
+    cfg = {**cell_config("cut1_k0_b1"), "init_network": "a.pt", "lr": 2e-4, "rl_iterations": 0,
+           "pretrain_teacher": "", "iterations": 9999, "run_dir": "runs/x"}
+    assert recipe["_command"](CELLS["cut1_k0_b1"], cfg) == (
+        "python recipes/train.py --algo alphabpp --config recipes/configs/cells/cut1_k0_b1.yaml "
+        "--pretrain-teacher '' --lr 0.0002 --rl-iterations 0 --init-network a.pt --run-dir runs/x")

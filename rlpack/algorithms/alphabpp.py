@@ -164,7 +164,7 @@ class AlphaBPPConfig(CommonConfig):
     rl_sequences: int = 32  # training sequences per update, each played greedily once and
     rl_samples: int = 4  # ... this many times sampling the policy
     rl_lr: float = 2e-5  # Adam, policy parameters only
-    init_network: str = ""  # a network.pt whose weights start the run (e.g. an earlier run's)
+    init_network: str = ""  # a network.pt whose weights start the run (an earlier run's; of any bin size)
 
     def __post_init__(self) -> None:
         checks = [  # (field, requirement, ok)
@@ -292,12 +292,7 @@ class AlphaBPP(NetworkAlgorithm):
         self.env = make_env(cfg, num_envs=cfg.num_envs if cfg.collector == "local" else 1)
         self.net = make_network(self.env, cfg)
         if cfg.init_network:
-            start = load_network(cfg.init_network, cfg.device)
-            if start.config != self.net.config or start.shape != self.net.shape:
-                raise ValueError(f"init_network {cfg.init_network!r}: its network "
-                                 f"({start.config}, {start.shape}) does not match this config's "
-                                 f"({self.net.config}, {self.net.shape})")
-            self.net.load_state_dict(start.state_dict())
+            self._load_init_network(cfg.init_network)
         self.policy = make_search_policy(self.env, self.net, cfg)
         self.bin_volume = math.prod(cfg.bin_size)
         self.obs_keys = observation_keys(self.net)
@@ -321,6 +316,23 @@ class AlphaBPP(NetworkAlgorithm):
         self.rl_generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed + RL_SEED_OFFSET)
 
     # ------------------------------------------------------------------ building
+    def _load_init_network(self, path: str) -> None:
+        """Start from the weights in ``path``; a network of another bin size moves to this
+        one (:meth:`PackingNet.at_bin_size`). A linear value head cannot move: this
+        network's freshly initialised value head is kept then (the policy moves)."""
+        start = load_network(path, self.cfg.device)
+        if start.shape.bin_size != self.net.shape.bin_size:
+            start = start.at_bin_size(self.net.shape.bin_size)
+        if start.config != self.net.config or start.shape != self.net.shape:
+            raise ValueError(f"init_network {path!r}: its network ({start.config}, "
+                             f"{start.shape}) does not match this config's "
+                             f"({self.net.config}, {self.net.shape})")
+        state = start.state_dict()
+        if start.value_head is None:  # bound to the training bin: keep ours
+            state.update({k: v for k, v in self.net.state_dict().items()
+                          if k.startswith("value_head.")})
+        self.net.load_state_dict(state)
+
     def _make_replay(self) -> TensorDictPrioritizedReplayBuffer:
         cfg = self.cfg
         replay = TensorDictPrioritizedReplayBuffer(
