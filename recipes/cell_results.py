@@ -9,7 +9,9 @@ network ``docs/results/networks/CELL.pt`` acts alone (greedy, non-oracle) on
 
 each paired against the ``best`` heuristic on the same sequences; with
 ``--simulations N`` (0 = skip) the non-oracle MCTS with the network as prior and
-greedy network rollouts also plays 1..100, paired against the network alone.
+greedy network rollouts also plays 1..100, paired against the network alone; its unseen
+items are drawn from the cell's generator's item frequencies (``--item-model training``,
+1000 generated training sequences: what the robot may know of its supply) or uniformly.
 
 Rows (network alone; search) go to ``docs/results/cells.json`` (the rows format of
 ``recipes/results_table.py``, merged cell by cell), the paired figures and each run's
@@ -44,8 +46,10 @@ import torch
 from rlpack.algorithms.alphabpp import AlphaBPPConfig
 from rlpack.algorithms.cells import CELLS, Cell, cell_config
 from rlpack.atomic import write_json
+from rlpack.data import make_sequences
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads, versions
 from rlpack.models import load_checkpoint
+from rlpack.planners.items import ItemModel
 from rlpack.training import read_metric
 
 # ---------------------------------------------------------------- config
@@ -62,7 +66,9 @@ DESCRIPTION = ("Each cell's committed network (docs/results/networks/CELL.pt), t
                "ones; greedy, non-oracle. Paired figures against 'best' and on Zhao's sequences "
                "101..300: docs/studies/cells.json.")
 SEARCH_LABEL = ("Non-oracle MCTS, {sims} sims, the cell's trained network as prior and greedy "
-                "rollouts (rlpack)")
+                "rollouts, unseen items drawn from {items} (rlpack)")
+ITEM_MODELS = {"training": "the data set's training frequencies", "uniform": "uniform types"}
+ITEM_SEQUENCES = 1000  # generated training sequences (seed 0) the "training" item model counts
 
 
 def _cell_stats(result) -> dict:
@@ -159,8 +165,19 @@ def _merge_row(rows: list[dict], method: str, cell: Cell, stats: dict, command: 
     row.setdefault("commands", {})[cell.data] = command
 
 
+def item_model(cell: Cell, kind: str) -> ItemModel | None:
+    """What the non-oracle search draws unseen items from: the item frequencies of the
+    cell's generator (its training distribution, never the test files), or the
+    planner's default, uniform over the size range (None)."""
+    if kind == "uniform":
+        return None
+    return ItemModel.empirical(make_sequences(cell.data, ITEM_SEQUENCES, seed=0),
+                               name=f"{cell.data} training frequencies")
+
+
 def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
-               network_path: pathlib.Path | None = None) -> tuple[dict, dict]:
+               network_path: pathlib.Path | None = None,
+               items: str = "training") -> tuple[dict, dict]:
     """Network alone (test + further, paired with ``best`` and, when it continued from
     another network, with that one) and, optionally, under search."""
     network_path = network_path or cell.network_path
@@ -199,8 +216,9 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
     if simulations:
         search = evaluate("mcts", test_data, policy_kwargs={
             **net, "simulations": simulations, "rollout_policy": "prior",
-            "rollout_temperature": 0.0, "network_dtype": torch.bfloat16, "oracle": False}, **env)
-        out["search"] = {"simulations": simulations, "oracle": False,
+            "rollout_temperature": 0.0, "network_dtype": torch.bfloat16, "oracle": False,
+            "item_model": item_model(cell, items)}, **env)
+        out["search"] = {"simulations": simulations, "oracle": False, "item_model": items,
                          "result": _cell_stats(search),
                          "search_minus_network": paired_difference(search, test_alone)}
         print(f"{cell.name}  search: {search.summary()['mean']['utilization']:.4f} paired vs "
@@ -224,7 +242,9 @@ def record(out: dict, command: str) -> None:
     """Merge one cell's figures into the rows and study files (under a lock, so several
     processes may score cells side by side)."""
     cell = CELLS[out["cell"]]
-    search_label = SEARCH_LABEL.format(sims=out["search"]["simulations"]) if "search" in out else None
+    search = out.get("search")
+    search_label = None if search is None else SEARCH_LABEL.format(
+        sims=search["simulations"], items=ITEM_MODELS[search.get("item_model", "uniform")])
     with open(ROWS.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
@@ -262,6 +282,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--simulations", type=int, default=0, help="also the non-oracle search (0: no)")
     p.add_argument("--runs", type=pathlib.Path, default=pathlib.Path("runs"),
                    help="where the cells' run dirs are (training summaries)")
+    p.add_argument("--item-model", choices=list(ITEM_MODELS), default="training",
+                   help="the search's unseen items: the generator's training frequencies or uniform")
     p.add_argument("--network", type=pathlib.Path, default=None,
                    help="score this network file in the cell's place (one --cells only)")
     p.add_argument("--threads", type=int, default=1)
@@ -275,7 +297,8 @@ def main(argv: list[str] | None = None) -> None:
     set_threads(args.threads)
     command = "python recipes/cell_results.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     for name in args.cells:
-        record(score_cell(CELLS[name], args.simulations, args.runs, args.network), command)
+        record(score_cell(CELLS[name], args.simulations, args.runs, args.network,
+                          args.item_model), command)
     print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
 
 
