@@ -15,6 +15,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
+from torchrl.data import Composite, Unbounded
 
 from rlpack.models import PackingNet, observation_keys
 from rlpack.planners import MCTS
@@ -113,6 +114,11 @@ class SearchPolicy(TensorDictModuleBase):
         self.in_keys = list(dict.fromkeys(list(mcts.in_keys) + ["sequence", "buffer_index", "done"]))
         self.out_keys = ["action", "mcts_policy", "root_value", "episode_baseline"]
         self._extra = ("placed_item", "placed_size", "placed_position")
+        # per-row output spec: a TorchRL Collector reads it instead of running one whole
+        # search on a dry-run batch to find the outputs (minutes on large bins)
+        self.spec = Composite(action=Unbounded(shape=(), dtype=torch.long),
+                              mcts_policy=Unbounded(shape=(mcts.num_actions,)),
+                              root_value=Unbounded(shape=()), episode_baseline=Unbounded(shape=()))
 
     def greedy_return(self, tensordict: TensorDictBase) -> Tensor:
         """Return (reward units) of the baseline policy played from each row to its end."""
