@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import pytest
 import torch
 
-from rlpack.training import CommonConfig, load_checkpoint, parse_config, save_checkpoint
+from rlpack.training import CommonConfig, load_checkpoint, parse_config, read_metric, save_checkpoint
 from rlpack.training.loop import Algorithm, train
 
 
@@ -100,6 +100,27 @@ def test_resume_continues_and_refuses_overwrite(tmp_path):
     out = train(algo, cfg)
     assert out["iteration"] == 6 and algo.steps == 6
     assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["iteration"] == 6
+
+
+class _Worsening(_Counter):
+    """Its held-out score only falls: the run must select the network it started from."""
+
+    name = "worsening"
+
+    def evaluate(self):
+        return {"utilization": 0.5 - 0.01 * self.steps}
+
+    def export_network(self, path):
+        save_checkpoint(path, {"w": self.w.detach(), "steps": self.steps})
+
+
+def test_a_new_run_scores_its_starting_network_and_keeps_it_when_nothing_beats_it(tmp_path):
+    cfg = _Cfg(run_dir=str(tmp_path / "run"), iterations=4, checkpoint_every=2, eval_every=2,
+               wandb="disabled", progress=False)
+    train(_Worsening(cfg), cfg)
+    assert load_checkpoint(tmp_path / "run" / "network_best.pt")["steps"] == 0
+    steps, values = read_metric(tmp_path / "run", "eval/utilization")
+    assert steps == [0, 2, 4] and values == pytest.approx([0.5, 0.48, 0.46])
 
 
 SCRIPT = textwrap.dedent("""

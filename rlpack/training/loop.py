@@ -94,6 +94,10 @@ class Algorithm(abc.ABC):
 def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
     """Run ``algo`` for ``cfg.iterations`` iterations with logs, evaluation and checkpoints.
 
+    Every ``eval_every`` iterations the held-out score is logged and the best network so
+    far is exported as ``network_best.pt``; a new run scores its starting network first
+    (logged at its frame count), so a run that never beats where it started selects that.
+
     Returns:
         The last metrics, plus ``"iteration"``.
 
@@ -138,6 +142,13 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
         algo.export_network(run_dir / "network.pt")
 
     metrics: dict[str, Any] = {}
+    if start == 0 and cfg.eval_every:  # the starting network is a candidate too (and the
+        # curve's first point): a run that never beats it on held-out data selects it
+        scores = {f"eval/{k}": v for k, v in algo.evaluate().items()}
+        logger.log(scores, step=algo.frames)
+        if "eval/utilization" in scores:
+            best = scores["eval/utilization"]
+            algo.export_network(run_dir / "network_best.pt")
     bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
                disable=not cfg.progress, desc=algo.name)
     for index in bar:
