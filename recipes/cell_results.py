@@ -87,7 +87,8 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
     summary = {"frames": network.get("frames"), "search_updates": network.get("updates"),
                "run_dir": cfg.get("run_dir"), "pretrain_teacher": cfg.get("pretrain_teacher"),
                "init_network": cfg.get("init_network"), "rl_stage": cfg.get("rl_iterations", 0) > 0,
-               "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg)}
+               "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg),
+               "search_oracle": bool(cfg.get("oracle")), "item_model": cfg.get("item_model")}
     run_dir = runs / pathlib.Path(cfg.get("run_dir") or cell.name).name
     if not _has(run_dir, "time/iteration_s"):
         return summary
@@ -130,8 +131,15 @@ def stages_label(summary: dict) -> str:
     parts = [name for name, ran in (
         ("supervised", summary.get("pretrain_teacher") or summary.get("init_network")),
         ("self-critical RL", summary.get("rl_stage") or earlier.get("rl_stage")),
-        ("search loop", summary.get("search_updates"))) if ran]
+        (_search_loop(summary), summary.get("search_updates"))) if ran]
     return " + ".join(parts) or "stages unknown"
+
+
+def _search_loop(summary: dict) -> str:
+    if summary.get("search_oracle"):
+        return "search loop (oracle search)"
+    items = ITEM_MODELS.get(summary.get("item_model") or "", "")
+    return f"search loop (non-oracle search, unseen items from {items})" if items else "search loop"
 
 
 def network_label(summary: dict) -> str:

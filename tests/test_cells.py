@@ -104,9 +104,13 @@ def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the
     recipe = _cell_results()
     rl = {"init_network": "a.pt", "rl_stage": True}
     assert recipe["network_label"](rl).startswith("Trained network alone, greedy (supervised")
-    search = {"init_network": "a.pt", "search_updates": 40, "earlier": {"rl_stage": True}}
+    search = {"init_network": "a.pt", "search_updates": 40, "earlier": {"rl_stage": True},
+              "search_oracle": True}
     assert recipe["network_label"](search).startswith(
-        "AlphaBPP network, greedy (supervised + self-critical RL + search loop")
+        "AlphaBPP network, greedy (supervised + self-critical RL + search loop (oracle search)")
+    search.update(search_oracle=False, item_model="training")
+    assert "search loop (non-oracle search, unseen items from the data set's training" in (
+        recipe["network_label"](search))
     cfg = {**cell_config("cut1_k0_b1"), "init_network": "a.pt", "lr": 2e-4, "rl_iterations": 0,
            "pretrain_teacher": "", "iterations": 9999, "run_dir": "runs/x"}
     assert recipe["_command"](CELLS["cut1_k0_b1"], cfg) == (
