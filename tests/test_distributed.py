@@ -20,7 +20,7 @@ import torch
 from rlpack import distributed
 from rlpack.algorithms import ALGORITHMS, make_algorithm
 from rlpack.distributed import RayNotInstalledError, WorkerLostError
-from rlpack.distributed.collector import GENERATOR_STREAM_STRIDE, worker_stream_start
+from rlpack.distributed.collector import GENERATOR_STREAM_STRIDE, HIDDEN_KEYS, worker_stream_start
 from rlpack.distributed.evaluation import split_dataset
 from rlpack.envs import PackingEnv
 from rlpack.evaluation import load_dataset
@@ -139,6 +139,7 @@ def test_two_ray_workers_train_and_resume_exactly(algo, tmp_path, local_ray):
     assert len(batches) == 2 and all(b.numel() == per_batch for b in batches)
     assert frames == 2 * per_batch
     check_two_worker_batches(batches, rows=4)
+    assert not any(key in batches[0].keys(True) for key in HIDDEN_KEYS)  # stays in the workers
     if algo == "alphabpp":  # the weights reach the workers: after the updates, worker policies changed
         assert not torch.equal(batches[0].get("mcts_policy"), batches[1].get("mcts_policy"))
 

@@ -7,6 +7,8 @@ built *in the actor* from the factories ``env_fns[w]`` / ``policy_fns[w]`` (the 
 planner holds a ``torch.Generator``, which cannot be pickled; a factory can). One
 iteration asks every actor for its ``frames_per_batch / W`` frames and waits for all:
 
+* **what comes back**: each worker's batch without the env's hidden item sequence
+  (:data:`HIDDEN_KEYS`; no learner reads it), applied in the worker before sending;
 * **merge**: batches ``[n_w, T]`` are stacked in worker order and flattened to
   ``[W * n_w, T]`` (worker 0's rows first), so a run with the same seed and worker
   count sees the same batch whatever order the actors finish in; each worker's
@@ -46,8 +48,11 @@ from torchrl.collectors.weight_update import RayWeightUpdater
 
 from . import WorkerLostError, local_runtime_config, require_ray
 
-__all__ = ["RayCollection", "WorkerCollector", "worker_stream_start"]
+__all__ = ["HIDDEN_KEYS", "RayCollection", "WorkerCollector", "drop_hidden", "worker_stream_start"]
 
+#: what a worker does not send back: the env's hidden item sequence, which no learner
+#: reads (it is the env's state, ~70% of an ACKTR batch's bytes)
+HIDDEN_KEYS = ("sequence", ("next", "sequence"))
 #: a generator's stream positions per worker: worker ``w`` plays sequences ``w * 2**40, ...``
 GENERATOR_STREAM_STRIDE = 2 ** 40
 ENDLESS = 2 ** 62  # RayCollector's total_frames for a run without a frame budget
@@ -65,6 +70,11 @@ def worker_stream_start(source: Any, worker: int, workers: int) -> int:
         raise ValueError(f"worker {worker} of {workers}: need 0 <= worker < workers")
     size = len(source) if hasattr(source, "__len__") else None
     return worker * GENERATOR_STREAM_STRIDE if size is None else worker * size // workers
+
+
+def drop_hidden(batch: TensorDictBase) -> TensorDictBase:
+    """``batch`` without :data:`HIDDEN_KEYS` (a worker's postproc: applied before sending)."""
+    return batch.exclude(*HIDDEN_KEYS)
 
 
 def _generators(module: Any) -> list[torch.Generator]:
@@ -170,7 +180,8 @@ class RayCollection:
         remote = {"num_cpus": 1}
         if torch.device(device).type == "cuda":
             remote["num_gpus"] = 1.0 / self.workers
-        kwargs = {"auto_register_policy_transforms": False, **(collector_kwargs or {})}
+        kwargs = {"auto_register_policy_transforms": False, "postproc": drop_hidden,
+                  **(collector_kwargs or {})}
         self.collector = RayCollector(
             list(env_fns), policy_factory=list(policy_fns), frames_per_batch=frames_per_batch,
             total_frames=ENDLESS, device=device, collector_class=WorkerCollector,
