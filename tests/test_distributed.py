@@ -46,9 +46,16 @@ def config(algo: str, run_dir: pathlib.Path, **overrides):
 def local_ray():
     import ray
 
+    # Ray starts workers at nice 15: beside other jobs on these 2 cores they would starve
+    before = os.environ.get("RAY_worker_niceness")
+    os.environ["RAY_worker_niceness"] = "0"
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()
+    if before is None:
+        os.environ.pop("RAY_worker_niceness")
+    else:
+        os.environ["RAY_worker_niceness"] = before
 
 
 def recording(algo) -> list:
