@@ -105,8 +105,9 @@ def main(argv: list[str] | None = None) -> None:
             "command": command} for policy, cells in rows.items()]
     results = pathlib.Path(args.results_dir)
     path = results / f"bins_{W}x{L}x{H}.json"
-    update_rows(path, out, f"{W}x{L}x{H} bins (generated data, zero-shot networks)",
-                f"heuristics and 10x10-trained networks at a {W}x{L}x{H} bin; "
+    update_rows(path, out, f"{W}x{L}x{H} bins (generated data)",
+                f"heuristics and networks (10x10-trained zero-shot, or fine-tuned at the size: "
+                f"the row says) at a {W}x{L}x{H} bin; "
                 f"paired against best on the same sequences")
     write_text(results.parent / "results.md", render_markdown(results))
     print(f"wrote {path} and {results.parent / 'results.md'}")

@@ -237,7 +237,8 @@ def _bins_section(rows: list[tuple[str, dict]]) -> list[str]:
              "cell: utilisation ± its standard error, then the paired difference against `best` "
              "on the same sequences (± its standard error; wins/ties/losses). Networks were "
              "trained at 10x10x10 and act zero-shot (`load_network(path, bin_size=...)`: the conv "
-             "trunk and policy head move; no fine-tuning). Rows: `recipes/bins_results.py`; "
+             "trunk and policy head move), or were fine-tuned at the size where the row says "
+             "so (on generated training sequences, never these). Rows: `recipes/bins_results.py`; "
              "see `docs/bins.md`.", ""]
     for size in sorted({tuple(r["bin"]) for _, r in rows}):
         lines += [f"### {'x'.join(map(str, size))}", "",
