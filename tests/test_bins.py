@@ -236,3 +236,17 @@ def test_bins_results_rows_render_in_their_own_section(tmp_path):
     text = (tmp_path / "results.md").read_text()
     assert "## Larger bins" in text and "### 12x12x12" in text
     assert "## k=0, b=1" not in text  # a 12x12 row is not a row of the 10x10 protocol's tables
+
+
+def test_training_configs_scale_item_sizes_with_the_bin():
+    """A recipe at another --bin-size trains on the items of that size, unless told otherwise."""
+    from rlpack.algorithms.alphabpp import AlphaBPPConfig
+    from rlpack.algorithms.common import ModelFreeConfig
+    from rlpack.training.config import parse_config
+
+    assert AlphaBPPConfig().size_range == (2, 5)  # the 10x10x10 sets, unchanged
+    assert AlphaBPPConfig(bin_size=(20, 20, 20)).size_range == (4, 10)
+    assert ModelFreeConfig(bin_size=(32, 32, 32)).size_range == (6, 16)
+    assert parse_config(AlphaBPPConfig, ["--bin-size", "20", "20", "20"]).size_range == (4, 10)
+    assert parse_config(AlphaBPPConfig, ["--bin-size", "20", "20", "20",
+                                         "--size-range", "2", "5"]).size_range == (2, 5)

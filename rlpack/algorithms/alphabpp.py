@@ -79,7 +79,7 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 
 from rlpack.algorithms.common import NetworkAlgorithm
-from rlpack.data import GENERATORS, make_sequences
+from rlpack.data import GENERATORS, make_sequences, resolve_size_range
 from rlpack.envs import PackingEnv
 from rlpack.models import (PRECISIONS, EnvShape, NetConfig, PackingNet, load_network, observation_keys,
                            resolve_precision)
@@ -109,7 +109,9 @@ class AlphaBPPConfig(CommonConfig):
     """AlphaBPP: MCTS data generation, prioritized augmented replay, Eq. 2 loss, Adam."""
 
     # env extras (same names as the model-free configs: rlpack.algorithms.common reads them)
-    size_range: tuple[int, int] = (2, 5)  # item sides of the generators (training and eval)
+    # item sides of the generators (training and eval); None: scaled to the bin, resolved
+    # here (rlpack.data.resolve_size_range: 2..5 at 10, 4..10 at 20, 6..16 at 32)
+    size_range: tuple[int, int] | None = None
     sequence_length: int = 100  # items per RS sequence
     eval_seed: int = 1_000_003  # generator seed of the held-out set (never the training seed)
     threads: int = 1  # torch intra-op threads; 0 = torch's default (1 is fastest on a busy CPU)
@@ -167,6 +169,7 @@ class AlphaBPPConfig(CommonConfig):
     init_network: str = ""  # a network.pt whose weights start the run (an earlier run's; of any bin size)
 
     def __post_init__(self) -> None:
+        self.size_range = resolve_size_range(self.size_range, self.bin_size)
         checks = [  # (field, requirement, ok)
             ("simulations", ">= 1", self.simulations >= 1),
             ("num_envs", ">= 1", self.num_envs >= 1),

@@ -44,7 +44,7 @@ from torch import Tensor
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.objectives.value import GAE
 
-from rlpack.data import GENERATORS, find_zhao, make_sequences
+from rlpack.data import GENERATORS, find_zhao, make_sequences, resolve_size_range
 from rlpack.envs import PackingEnv
 from rlpack.evaluation import Dataset, evaluate, load_dataset
 from rlpack.models import (EnvShape, NetConfig, NetworkPolicy, PackingNet, make_actor_critic,
@@ -70,12 +70,15 @@ class ModelFreeConfig(CommonConfig):
     value_coef: float = 0.5
     max_grad_norm: float = 0.5  # gradient-norm clip; 0 = none
     shared_trunk: bool = True  # one conv trunk for policy and value (actor-critic)
-    size_range: tuple[int, int] = (2, 5)  # item sides of the generators (training and eval)
+    # item sides of the generators (training and eval); None: scaled to the bin, resolved
+    # here (rlpack.data.resolve_size_range: 2..5 at 10, 4..10 at 20, 6..16 at 32)
+    size_range: tuple[int, int] | None = None
     sequence_length: int = 100  # items per RS sequence
     eval_seed: int = 1_000_003  # generator seed of the held-out set (never the training seed)
     threads: int = 1  # torch threads the recipe sets; 0 = torch's default (1: fastest on a busy CPU)
 
     def __post_init__(self) -> None:
+        self.size_range = resolve_size_range(self.size_range, self.bin_size)
         checks = [  # (field, requirement, ok)
             ("rollout_steps", ">= 1", self.rollout_steps >= 1),
             ("num_envs", ">= 1", self.num_envs >= 1),

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import pathlib
+import types
 import typing
 from dataclasses import dataclass
 from typing import Any, Sequence, TypeVar
@@ -92,8 +93,15 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
+def _without_none(hint: Any) -> Any:
+    """``X`` of ``X | None`` (a field whose ``None`` default means "derived"); else ``hint``."""
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    return args[0] if typing.get_origin(hint) in (typing.Union, types.UnionType) and len(args) == 1 else hint
+
+
 def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hint: Any) -> None:
     default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+    hint = _without_none(hint)
     origin = typing.get_origin(hint)
     if hint is bool:
         parser.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, default=None,
@@ -135,7 +143,7 @@ def config_from_args(cls: type[C], args: argparse.Namespace) -> C:
             values[f.name] = given
     hints = typing.get_type_hints(cls)
     for name, value in values.items():
-        if typing.get_origin(hints[name]) is tuple:
+        if typing.get_origin(_without_none(hints[name])) is tuple and value is not None:
             values[name] = tuple(value)
     return cls(**values)
 
