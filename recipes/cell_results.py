@@ -51,6 +51,7 @@ from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_thr
 from rlpack.models import load_checkpoint
 from rlpack.planners.items import ItemModel
 from rlpack.training import read_metric
+from rlpack.training.loop import MAY_CHANGE_ON_RESUME  # run control, not what is learnt
 
 # ---------------------------------------------------------------- config
 TEST = (1, 100)  # Zhao's sequences: the paper's protocol
@@ -59,8 +60,6 @@ ROWS = pathlib.Path("docs/results/cells.json")
 STUDY = pathlib.Path("docs/studies/cells.json")
 NETWORK_LABEL = "Trained network alone, greedy ({stages}; rlpack, 64x6 nets, CPU)"
 ALPHABPP_LABEL = "AlphaBPP network, greedy ({stages}; rlpack, 64x6 nets, CPU)"  # last stage: search loop
-RUN_CONTROL = {"run_dir", "iterations", "eval_every", "checkpoint_every", "progress", "wandb",
-               "threads", "device", "workers"}  # config keys that do not change what is learnt
 DESCRIPTION = ("Each cell's committed network (docs/results/networks/CELL.pt), trained on "
                "generated sequences of that data set only and selected on held-out generated "
                "ones; greedy, non-oracle. Paired figures against 'best' and on Zhao's sequences "
@@ -108,7 +107,7 @@ def _command(cell: Cell, cfg: dict) -> str:
     base = {**dataclasses.asdict(AlphaBPPConfig()), **cell_config(cell.name)}
     flags = []
     for key, value in cfg.items():
-        if key in RUN_CONTROL or key not in base or base[key] == value or (
+        if key in MAY_CHANGE_ON_RESUME or key not in base or base[key] == value or (
                 isinstance(value, list) and tuple(value) == tuple(base[key])):
             continue
         flag = "--" + key.replace("_", "-")
