@@ -87,6 +87,8 @@ def test_collector_fields_are_checked():
         config("ppo", "runs/x", collector="spark")
     with pytest.raises(ValueError, match="collector 'ray' for ray_address"):
         config("a2c", "runs/x", ray_address="auto")
+    with pytest.raises(ValueError, match="collector 'ray' for prefetch"):
+        config("acktr", "runs/x", collector="multi", workers=2, prefetch=True)
 
 
 def test_without_ray_the_error_says_how_to_install(monkeypatch, tmp_path):
@@ -157,6 +159,28 @@ def test_two_ray_workers_train_and_resume_exactly(algo, tmp_path, local_ray):
     assert 2 <= positions[0] < GENERATOR_STREAM_STRIDE + 2 <= positions[1]
     resumed, tail, frames_resumed = run(dataclasses.replace(first, iterations=2, resume=True))
     assert len(tail) == 1 and torch.equal(tail[0].get("action"), batches[1].get("action"))
+    assert frames_resumed == frames and all(torch.equal(net[k], resumed[k]) for k in net)
+
+
+@needs_ray
+def test_prefetching_ray_workers_are_reproducible_and_resume_exactly(tmp_path, local_ray):
+    """acktr with --prefetch on 2 workers: the first batch is the synchronous run's (same
+    weights), the checkpoint holds the batch in flight, and a resumed run ends equal."""
+    sync_cfg = config("acktr", tmp_path / "sync", collector="ray", workers=2, iterations=1)
+    _, sync_batches, _ = run(sync_cfg)
+    cfg = config("acktr", tmp_path / "straight", collector="ray", workers=2, iterations=3,
+                 prefetch=True)
+    net, batches, frames = run(cfg)
+    assert len(batches) == 3 and frames == 3 * 20
+    check_two_worker_batches(batches, rows=4)
+    assert torch.equal(batches[0].get("action"), sync_batches[0].get("action"))
+
+    first = dataclasses.replace(cfg, run_dir=str(tmp_path / "resumed"), iterations=1)
+    run(first)
+    state = load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")["algo"]["ray_workers"]
+    assert all(w["prefetched"]["batch_size"] == [2, 5] for w in state)
+    resumed, tail, frames_resumed = run(dataclasses.replace(first, iterations=3, resume=True))
+    assert [torch.equal(a.get("action"), b.get("action")) for a, b in zip(tail, batches[1:])] == [True, True]
     assert frames_resumed == frames and all(torch.equal(net[k], resumed[k]) for k in net)
 
 

@@ -358,7 +358,7 @@ class AlphaBPP(NetworkAlgorithm):
 
             envs = [functools.partial(worker_env, cfg, w) for w in range(cfg.workers)]
             return RayCollection(envs, factories, self.policy, frames, address=cfg.ray_address,
-                                 device=cfg.device)
+                                 device=cfg.device, prefetch=cfg.prefetch)
         envs = [functools.partial(_worker_env, cfg, w) for w in range(cfg.workers)]
         # ``policy`` is only read for its weights; each worker builds its own from the factory
         return MultiSyncCollector(envs, self.policy, policy_factory=factories, frames_per_batch=frames,

@@ -344,7 +344,7 @@ class ActorCriticAlgorithm(NetworkAlgorithm):
         from rlpack.distributed import RayCollection
 
         return RayCollection(envs, actors, self.actor, frames, address=cfg.ray_address,
-                             device=cfg.device)
+                             device=cfg.device, prefetch=cfg.prefetch)
 
     # ------------------------------------------------------------------ helpers
     def clip_gradients(self) -> float | None:

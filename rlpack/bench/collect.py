@@ -2,20 +2,23 @@
 
 Run ``python -m rlpack.bench.collect``. For two collections, each with
 ``collector`` local (1 process), multi (``MultiSyncCollector``) and ray
-(:class:`~rlpack.distributed.RayCollection` on a local Ray runtime) at 1 and 2 workers:
+(:class:`~rlpack.distributed.RayCollection` on a local Ray runtime) at 1 and 2 workers,
+and ray with ``prefetch`` (the workers collect the next batch while the learner updates):
 
 * ``alphabpp``: the search collection (:class:`~rlpack.algorithms.search_policy.SearchPolicy`,
-  oracle MCTS with network rollouts), cut1, 10x10x10, b=1, 64x4 nets;
+  oracle MCTS with network rollouts), cut1, 10x10x10, b=1, 64x4 nets, no updates;
 * ``acktr``: the actor-critic collection of ACKTR's defaults (sampled network actions),
-  with its K-FAC update between batches (not timed) and the weight sync after it.
+  with its K-FAC update between batches and the weight sync after it.
 
-Each run's first iteration (worker start-up, first weight sync) is not timed; the
-figure is frames/s over the next ``--search-iterations`` / ``--acktr-iterations``
-collections (the algorithms' ``time/collect_s``: a batch from request to merged
-TensorDict, so it includes the weights reaching the workers and the frames coming back). Also written: the bytes that
-move per iteration (the policy weights to each worker, the frames back), Ray's
-overhead against local at 1 worker and the 2-worker speed-ups, the core count and the
-load average (the machine may be running other jobs: say so with ``--note``).
+Each run's first iteration (worker start-up, first weight sync) is not timed. Two
+figures per setting over the next ``--search-iterations`` / ``--acktr-iterations``
+iterations: ``frames_per_s`` of the collection alone (the algorithms' ``time/collect_s``:
+the learner waiting for a batch, from request, or from the prefetched request, to merged
+TensorDict), and ``iteration_frames_per_s`` of whole iterations (collection, update,
+weight sync: what a training run gets). Also written: the bytes that move per iteration
+(the policy weights to each worker, the frames back), Ray's overhead against local at 1
+worker and the 2-worker speed-ups, the core count and the load average (the machine may
+be running other jobs: say so with ``--note``).
 
 Figures go to stdout and ``docs/bench/collect.json`` (atomically).
 """
@@ -35,13 +38,20 @@ from rlpack.algorithms import ALGORITHMS, make_algorithm
 from rlpack.atomic import write_json
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-RUNS = (("local", 1), ("multi", 1), ("multi", 2), ("ray", 1), ("ray", 2))
+#: (collector, workers, prefetch): row "ray+prefetch/2" is 2 Ray workers with ``prefetch``
+RUNS = (("local", 1, False), ("multi", 1, False), ("multi", 2, False), ("ray", 1, False),
+        ("ray", 2, False), ("ray", 1, True), ("ray", 2, True))
 
 
-def bench_config(algo: str, collector: str, workers: int, simulations: int = 16):
+def run_key(collector: str, workers: int, prefetch: bool) -> str:
+    return f"{collector}{'+prefetch' if prefetch else ''}/{workers}"
+
+
+def bench_config(algo: str, collector: str, workers: int, simulations: int = 16,
+                 prefetch: bool = False):
     """The benchmarked config of ``algo`` (no evaluation, no logs)."""
     common = dict(data="cut1", eval_data="cut1", collector=collector, workers=workers,
-                  eval_every=0, wandb="disabled", progress=False, threads=1)
+                  prefetch=prefetch, eval_every=0, wandb="disabled", progress=False, threads=1)
     if algo == "alphabpp":  # collection only: no updates, so no weight sync between batches
         return ALGORITHMS[algo].config(**common, num_envs=4, steps_per_iteration=2,
                                        simulations=simulations, updates_per_iteration=0,
@@ -56,9 +66,10 @@ def wire_bytes(algo, batch_bytes: int) -> dict[str, int]:
 
 
 def bench_one(algo_name: str, collector: str, workers: int, iterations: int,
-              simulations: int) -> dict[str, float]:
-    """Frames/s of ``iterations`` timed collections (after one untimed) of one setting."""
-    cfg = bench_config(algo_name, collector, workers, simulations)
+              simulations: int, prefetch: bool = False) -> dict[str, float]:
+    """Frames/s of ``iterations`` timed collections (after one untimed) of one setting:
+    of the collection alone (the learner waiting for its batch) and of whole iterations."""
+    cfg = bench_config(algo_name, collector, workers, simulations, prefetch)
     algo = make_algorithm(algo_name, cfg)
     inner, sizes = algo._batches, []
 
@@ -71,11 +82,14 @@ def bench_one(algo_name: str, collector: str, workers: int, iterations: int,
     try:
         algo.iteration(0)
         seconds, frames = 0.0, 0
+        start = time.perf_counter()
         for index in range(1, iterations + 1):
             before = algo.frames
             seconds += algo.iteration(index)["time/collect_s"]
             frames += algo.frames - before
-        out = {"frames": frames, "collect_s": seconds, "frames_per_s": frames / seconds}
+        wall = time.perf_counter() - start
+        out = {"frames": frames, "collect_s": seconds, "frames_per_s": frames / seconds,
+               "iteration_s": wall, "iteration_frames_per_s": frames / wall}
         out.update(wire_bytes(algo, sizes[-1]))
         return out
     finally:
@@ -83,13 +97,21 @@ def bench_one(algo_name: str, collector: str, workers: int, iterations: int,
 
 
 def summarize(rows: dict[str, dict[str, float]]) -> dict[str, float]:
-    """Ray's overhead against local at 1 worker, and the 2-worker speed-ups."""
+    """Ray's overhead against local at 1 worker, and the 2-worker speed-ups: of the
+    collection (frames/s while the learner waits) and of whole iterations (``iteration_``:
+    collection, update and weight sync, what a training run gets)."""
     fps = {k: v["frames_per_s"] for k, v in rows.items()}
+    it = {k: v["iteration_frames_per_s"] for k, v in rows.items()}
     return {"ray_overhead_vs_local_1_worker": 1.0 - fps["ray/1"] / fps["local/1"],
             "multi_overhead_vs_local_1_worker": 1.0 - fps["multi/1"] / fps["local/1"],
             "ray_speedup_2_vs_1_workers": fps["ray/2"] / fps["ray/1"],
             "multi_speedup_2_vs_1_workers": fps["multi/2"] / fps["multi/1"],
-            "ray_2_workers_vs_local": fps["ray/2"] / fps["local/1"]}
+            "ray_2_workers_vs_local": fps["ray/2"] / fps["local/1"],
+            "iteration_ray_overhead_vs_local_1_worker": 1.0 - it["ray/1"] / it["local/1"],
+            "iteration_ray_prefetch_overhead_vs_local_1_worker":
+                1.0 - it["ray+prefetch/1"] / it["local/1"],
+            "iteration_ray_prefetch_speedup_2_vs_1_workers": it["ray+prefetch/2"] / it["ray+prefetch/1"],
+            "iteration_ray_prefetch_2_workers_vs_local": it["ray+prefetch/2"] / it["local/1"]}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -114,14 +136,14 @@ def main(argv: list[str] | None = None) -> dict:
         for name in args.algos:
             rows = {}
             iterations = args.search_iterations if name == "alphabpp" else args.acktr_iterations
-            for collector, workers in RUNS:
+            for collector, workers, prefetch in RUNS:
                 start = time.perf_counter()
-                rows[f"{collector}/{workers}"] = bench_one(name, collector, workers, iterations,
-                                                           args.simulations)
-                row = rows[f"{collector}/{workers}"]
-                print(f"{name:8s} {collector:5s} x{workers}: {row['frames_per_s']:8.1f} frames/s "
-                      f"({row['frames']} frames in {row['collect_s']:.1f} s; setting took "
-                      f"{time.perf_counter() - start:.0f} s)", flush=True)
+                key = run_key(collector, workers, prefetch)
+                rows[key] = row = bench_one(name, collector, workers, iterations, args.simulations,
+                                            prefetch)
+                print(f"{name:8s} {key:16s}: collection {row['frames_per_s']:8.1f} frames/s, "
+                      f"iterations {row['iteration_frames_per_s']:8.1f} frames/s ({row['frames']} "
+                      f"frames; setting took {time.perf_counter() - start:.0f} s)", flush=True)
             result["algorithms"][name] = {"config": _plain(bench_config(name, "local", 1, args.simulations)),
                                           "timed_iterations": iterations, "runs": rows,
                                           "summary": summarize(rows)}

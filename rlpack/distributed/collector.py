@@ -18,6 +18,13 @@ iteration asks every actor for its ``frames_per_batch / W`` frames and waits for
   actor (TorchRL's ``RayWeightUpdater``); an actor runs its calls in order, so the
   next batch is collected with the new weights. The algorithms call it after every
   update (and once before the first batch);
+* **prefetch** (``prefetch=True``, ``--prefetch``): as soon as a batch is in, the next
+  one is requested, so the workers collect while the learner updates. That batch is
+  collected with the weights from before the update (one update of policy lag), and the
+  run is as reproducible as a synchronous one: every actor still runs its calls in
+  order (``RayCollector(sync=False)`` is not used: it hands over whichever worker
+  finishes first). A checkpoint waits for the batch in flight and holds it, so a resumed
+  run continues exactly;
 * **state**: :meth:`RayCollection.state_dict` is one dict per worker (its env's
   sequence-stream position and random state, its in-flight env rows, trajectory
   counter, torch RNG and the policy's random generators), restored by
@@ -146,7 +153,7 @@ class _PolicyWeights(RayWeightUpdater):
 
 
 class RayCollection:
-    """Synchronous collection on ``len(env_fns)`` Ray workers (see the module docstring).
+    """Collection on ``len(env_fns)`` Ray workers, synchronous or prefetching (module docstring).
 
     Args:
         env_fns: one env factory per worker (picklable; run in the worker).
@@ -158,6 +165,7 @@ class RayCollection:
             ``""`` uses a running runtime or starts a local one.
         device: the workers' collector device.
         collector_kwargs: more ``Collector`` arguments for every worker.
+        prefetch: request the next batch as soon as one is in (see the module docstring).
 
     Raises:
         RayNotInstalledError: Ray is not installed.
@@ -166,7 +174,7 @@ class RayCollection:
 
     def __init__(self, env_fns: Sequence[Callable], policy_fns: Sequence[Callable], policy: nn.Module,
                  frames_per_batch: int, *, address: str = "", device: str = "cpu",
-                 collector_kwargs: dict[str, Any] | None = None):
+                 collector_kwargs: dict[str, Any] | None = None, prefetch: bool = False):
         require_ray("--collector ray")
         from torchrl.collectors.distributed import RayCollector
 
@@ -188,7 +196,10 @@ class RayCollection:
             collector_kwargs=[dict(kwargs) for _ in range(self.workers)], sync=True,
             ray_init_config=local_runtime_config(address, self.workers), remote_configs=remote,
             weight_updater=_PolicyWeights(TensorDict.from_module(policy).data))
+        self.prefetch = prefetch
         self._iterator: Iterator[TensorDictBase] | None = None
+        self._pending: list[Any] | None = None  # prefetch: the requests in flight, one a worker
+        self._held: TensorDictBase | None = None  # a batch ``[W, n_w, T]`` fetched, not handed out
         self.update_policy_weights_()
 
     # ------------------------------------------------------------------ collection
@@ -202,14 +213,14 @@ class RayCollection:
         Raises:
             WorkerLostError: a worker's process ended.
         """
-        ray = require_ray()
-        if self._iterator is None:
-            self._iterator = iter(self.collector)
-        try:
-            batch = next(self._iterator)
-        except ray.exceptions.RayActorError as err:
-            self._iterator = None
-            raise WorkerLostError(self._lost_message(err)) from err
+        if self._held is not None:
+            batch, self._held = self._held, None
+        elif self.prefetch:
+            batch = self._gather(self._pending or self._request())
+        else:
+            batch = self._next_synchronous()
+        if self.prefetch:  # the workers go on while the learner updates
+            self._pending = self._request()
         ids = batch.get(("collector", "traj_ids"), None)
         if ids is not None:  # [W, n_w, T]: i -> i * W + w, unique across workers
             worker = torch.arange(self.workers, device=ids.device).view(-1, *([1] * (ids.dim() - 1)))
@@ -222,8 +233,16 @@ class RayCollection:
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> list[dict[str, Any]]:
-        """Each worker's :meth:`WorkerCollector.worker_state`, in worker order."""
-        return self._call("worker_state")
+        """Each worker's :meth:`WorkerCollector.worker_state`, in worker order; with a
+        batch in flight (prefetch), it is waited for and each worker's part is kept under
+        ``"prefetched"`` (the next :meth:`next` hands it out, here or after a resume)."""
+        if self._pending is not None:
+            self._held, self._pending = self._gather(self._pending), None
+        states = self._call("worker_state")
+        if self._held is not None:
+            for state, part in zip(states, self._held.unbind(0)):
+                state["prefetched"] = {"batch_size": list(part.batch_size), "data": part.to_dict()}
+        return states
 
     def load_state_dict(self, states: list[dict[str, Any]]) -> None:
         """Restore :meth:`state_dict` into the workers (same count and factories).
@@ -234,7 +253,12 @@ class RayCollection:
         if len(states) != self.workers:
             raise ValueError(f"the checkpoint holds the state of {len(states)} Ray workers, this "
                              f"run has {self.workers}: resume with --workers {len(states)}")
-        self._call("load_worker_state", states)
+        held = [s.get("prefetched") for s in states]
+        self._call("load_worker_state", [{k: v for k, v in s.items() if k != "prefetched"}
+                                         for s in states])
+        self._pending = None
+        self._held = None if held[0] is None else torch.stack(
+            [TensorDict(h["data"], batch_size=h["batch_size"]) for h in held])
 
     def worker_pids(self) -> list[int]:
         """The workers' process ids, in worker order."""
@@ -245,6 +269,29 @@ class RayCollection:
         self.collector.shutdown()
 
     # ------------------------------------------------------------------ internals
+    def _next_synchronous(self) -> TensorDictBase:
+        """The ``RayCollector``'s next batch ``[W, n_w, T]`` (it asks every worker, waits for all)."""
+        ray = require_ray()
+        if self._iterator is None:
+            self._iterator = iter(self.collector)
+        try:
+            return next(self._iterator)
+        except ray.exceptions.RayActorError as err:
+            self._iterator = None
+            raise WorkerLostError(self._lost_message(err)) from err
+
+    def _request(self) -> list[Any]:
+        """Ask every worker for its next batch (Ray object references, in worker order)."""
+        return [c.next.remote() for c in self.collector.remote_collectors]
+
+    def _gather(self, pending: list[Any]) -> TensorDictBase:
+        """The requested batches, stacked in worker order: ``[W, n_w, T]``."""
+        ray = require_ray()
+        try:
+            return torch.stack(ray.get(pending))
+        except ray.exceptions.RayActorError as err:
+            raise WorkerLostError(self._lost_message(err)) from err
+
     def _call(self, method: str, args: list[Any] | None = None) -> list[Any]:
         """``method`` on every worker (with ``args[w]`` on worker ``w``), results in order."""
         ray = require_ray()

@@ -54,6 +54,7 @@ class CommonConfig:
     collector: str = "local"  # local (one Collector) | multi (MultiSyncCollector) | ray (RayCollector)
     workers: int = 1  # processes (multi) or Ray actors (ray); num_envs is split among them
     ray_address: str = ""  # ray: "" starts a local Ray runtime; auto | HOST:PORT | ray://HOST:PORT joins one
+    prefetch: bool = False  # ray: collect the next batch while the learner updates (one update of policy lag)
     # run control
     seed: int = 0
     device: str = "cpu"
@@ -86,6 +87,8 @@ def collector_problems(cfg: CommonConfig) -> list[str]:
         bad.append(f"num_envs divisible by workers (got {cfg.num_envs} and {cfg.workers})")
     if cfg.ray_address and cfg.collector != "ray":
         bad.append(f"collector 'ray' for ray_address (got collector {cfg.collector!r})")
+    if cfg.prefetch and cfg.collector != "ray":
+        bad.append(f"collector 'ray' for prefetch (got collector {cfg.collector!r})")
     return bad
 
 
