@@ -147,12 +147,15 @@ def network_label(summary: dict) -> str:
     return label.format(stages=stages_label(summary))
 
 
-def _drop_cell(rows: list[dict], prefix: str, cell: Cell) -> list[dict]:
+def _drop_cell(rows: list[dict], prefix: str, cell: Cell, committed_only: bool = False) -> list[dict]:
     """``rows`` without ``cell``'s entry in rows whose method starts with ``prefix``
-    (a relabelled cell moves to its new row); rows left empty go."""
+    (a relabelled cell moves to its new row); rows left empty go. ``committed_only``
+    keeps the entries of other network files (made with ``--network``)."""
     for row in rows:
         if row["method"].startswith(prefix) and (row["rotations"], row["buffer_size"]) == (
                 cell.rotations, cell.buffer_size):
+            if committed_only and "--network" in row.get("commands", {}).get(cell.data, ""):
+                continue
             row["cells"].pop(cell.data, None)
             row.get("commands", {}).pop(cell.data, None)
     return [row for row in rows if row["cells"]]
@@ -270,7 +273,7 @@ def record(out: dict, command: str) -> None:
         # the committed network has one row per cell; another file (--network) one per label
         for prefix in (("Trained network alone", "AlphaBPP network") if out["committed"]
                        else (label,)):
-            rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell)
+            rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell, out["committed"])
         _merge_row(rows_file["rows"], label, cell,
                    {**out["test"]["network"], "paired": out["test"]["network_minus_best"]}, command)
         if search_label is not None:

@@ -98,6 +98,12 @@ def test_cell_results_labels_stages_and_moves_a_relabelled_cell():
                                                                       ("(B)", ["cut1"])]
     rows = recipe["_drop_cell"](rows, "Trained network alone", b)
     assert [r["method"][-3:] for r in rows] == ["(B)"]  # an emptied row goes
+    # re-scoring the committed network keeps another file's row of the cell (--network)
+    recipe["_merge_row"](rows, "AlphaBPP network, greedy (C)", a, {"utilization": 0.72},
+                         "python recipes/cell_results.py --cells cut1_k0_b1 --network n.pt")
+    recipe["_merge_row"](rows, "AlphaBPP network, greedy (D)", a, {"utilization": 0.73}, "c4")
+    rows = recipe["_drop_cell"](rows, "AlphaBPP network", a, committed_only=True)
+    assert [r["method"][-3:] for r in rows] == ["(B)", "(C)"]
 
 
 def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the_command():
