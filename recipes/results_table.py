@@ -338,12 +338,12 @@ def render_markdown(results_dir: pathlib.Path) -> str:
               if any("wall_time_s" in c for c in r["cells"].values())]
     if timing:
         lines += ["## Evaluation time", "",
-                  "Seconds per cell of 100 sequences (wall / CPU), batched in one env, measured on "
-                  "a shared, loaded 2-core machine.", "",
+                  "Seconds per cell of 100 sequences (wall / CPU; – where only wall time was kept), "
+                  "batched in one env, measured on a shared, loaded 2-core machine.", "",
                   "| method | k | b | " + " | ".join(DATASETS.values()) + " |",
                   "|---|---|---|" + "---|" * len(DATASETS)]
         for _, r in timing:
-            t = [f"{c['wall_time_s']:.1f} / {c.get('cpu_time_s', float('nan')):.1f}"
+            t = [f"{c['wall_time_s']:.1f} / " + (f"{c['cpu_time_s']:.1f}" if "cpu_time_s" in c else "–")
                  if (c := r["cells"].get(d)) else "–" for d in DATASETS]
             lines.append(f"| {r['method']} | {r['rotations']} | {r['buffer_size']} | " + " | ".join(t) + " |")
         lines.append("")

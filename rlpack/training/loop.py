@@ -149,8 +149,10 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
         if "eval/utilization" in scores:
             best = scores["eval/utilization"]
             algo.export_network(run_dir / "network_best.pt")
+    # redirected to a log file, the bar writes a line a minute instead of one per update
     bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
-               disable=not cfg.progress, desc=algo.name)
+               disable=not cfg.progress, desc=algo.name,
+               mininterval=0.1 if sys.stderr.isatty() else 60.0)
     for index in bar:
         t0 = time.perf_counter()
         metrics = dict(algo.iteration(index))
@@ -162,7 +164,8 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
                 best = metrics["eval/utilization"]
                 algo.export_network(run_dir / "network_best.pt")
         logger.log(metrics, step=algo.frames)
-        bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items() if k.startswith(("eval/", "loss"))})
+        bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items() if k.startswith(("eval/", "loss"))},
+                        refresh=False)
         if (done % max(cfg.checkpoint_every, 1) == 0 or done == cfg.iterations
                 or algo.checkpoint_due()):
             checkpoint(done)
