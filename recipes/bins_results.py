@@ -7,7 +7,9 @@ the utilisation, its standard error and the paired difference against ``best`` (
 standard error, wins / ties / losses; ``rlpack.evaluation.paired_difference``). A network
 trained at 10x10 acts zero-shot: its conv trunk and policy head move to the bin
 (``load_network(path, bin_size=...)``). Rows go to ``docs/results/bins_WxLxH.json``
-and ``docs/results.md`` is re-rendered (its "Larger bins" section)::
+and ``docs/results.md`` is re-rendered (its "Larger bins" section). A network row is
+merged: scoring another data set under the same ``--label`` adds its cell (each cell
+keeps its checkpoint and command) and keeps the others::
 
     python recipes/bins_results.py --bin 20,20,20 --num 200
     python recipes/bins_results.py --bin 32,32,32 --num 200 \\
@@ -91,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
                                                                   policy_kwargs=kwargs)
             rows[policy][name] = _cell(result, None if policy == BASELINE else baseline)
             if kwargs:
-                rows[policy][name]["policy_kwargs"] = kwargs
+                rows[policy][name].update(policy_kwargs=kwargs, command=command)
             gap = rows[policy][name].get("paired_vs_best", {})
             print(f"  {policy:14s} {DATASETS[name]:6s} {100 * rows[policy][name]['utilization']:5.1f}%  "
                   f"vs best {100 * gap.get('mean', 0.0):+5.1f} ± {100 * gap.get('stderr', 0.0):.1f}  "
@@ -108,7 +110,8 @@ def main(argv: list[str] | None = None) -> None:
     update_rows(path, out, f"{W}x{L}x{H} bins (generated data)",
                 f"heuristics and networks (10x10-trained zero-shot, or fine-tuned at the size: "
                 f"the row says) at a {W}x{L}x{H} bin; "
-                f"paired against best on the same sequences")
+                f"paired against best on the same sequences",
+                merge=bool(nets))  # a network row gains data sets one run at a time
     write_text(results.parent / "results.md", render_markdown(results))
     print(f"wrote {path} and {results.parent / 'results.md'}")
 

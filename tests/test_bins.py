@@ -238,6 +238,27 @@ def test_bins_results_rows_render_in_their_own_section(tmp_path):
     assert "## k=0, b=1" not in text  # a 12x12 row is not a row of the 10x10 protocol's tables
 
 
+def test_bins_results_network_row_gains_data_sets_one_run_at_a_time(tmp_path):
+    """Fine-tunes finish one data set at a time: scoring CUT-2 under the row's label keeps CUT-1."""
+    import json
+    import runpy
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    ns = runpy.run_path(str(root / "recipes" / "bins_results.py"), run_name="recipe")
+    rows = tmp_path / "results"
+    for data in ("cut1", "cut2"):
+        net = root / "docs" / "results" / "networks" / f"{data}_k0_b1.pt"
+        ns["main"](["--bin", "12,12,12", "--num", "2", "--datasets", data, "--label", "fine-tuned",
+                    "--checkpoint", f"{data}={net}", "--results-dir", str(rows)])
+    doc = json.loads((rows / "bins_12x12x12.json").read_text())
+    (row,) = [r for r in doc["rows"] if r["method"] == "fine-tuned"]
+    assert sorted(row["cells"]) == ["cut1", "cut2"]
+    for data in ("cut1", "cut2"):
+        cell = row["cells"][data]
+        assert cell["policy_kwargs"]["checkpoint"].endswith(f"{data}_k0_b1.pt")
+        assert f"--datasets {data}" in cell["command"]
+
+
 def test_training_configs_scale_item_sizes_with_the_bin():
     """A recipe at another --bin-size trains on the items of that size, unless told otherwise."""
     from rlpack.algorithms.alphabpp import AlphaBPPConfig
