@@ -405,3 +405,25 @@ def test_logits_policy_temperature():
     assert (draws[:, 0] == 1).all() and set(draws[:, 1].tolist()) <= {0, 3}
     with pytest.raises(ValueError, match="temperature"):
         LogitsPolicy(net, temperature=-0.5)
+
+
+def test_prior_temperature_flattens_the_network_prior():
+    """The root prior is softmax(masked logits / T); T needs a network and must be positive."""
+    from tensordict.nn import TensorDictModule
+
+    env = PackingEnv(batch_size=2, bin_size=(5, 5, 4), generator="rs", size_range=(2, 3), seed=0)
+    td = env.reset()
+    row = torch.linspace(0.0, 4.0, env.num_actions)
+    net = TensorDictModule(lambda m: row.expand(m.shape[0], -1).clone(), in_keys=["action_mask"],
+                           out_keys=["logits"])
+    logits = row.expand(2, -1)
+    mask = td["action_mask"]
+    for T in (1.0, 3.0):
+        planner = MCTS(env, simulations=3, prior_net=net, rollout_policy="prior", prior_temperature=T)
+        tree, _ = planner.search(td.clone())
+        expected = torch.softmax(torch.where(mask, logits / T, float("-inf")).double(), -1)
+        assert torch.allclose(tree.children_prior[:, 0], expected)
+    with pytest.raises(ValueError, match="prior_temperature must be > 0"):
+        MCTS(env, prior_net=net, rollout_policy="prior", prior_temperature=0.0)
+    with pytest.raises(ValueError, match="prior_temperature needs a prior_net"):
+        MCTS(env, prior_temperature=2.0)

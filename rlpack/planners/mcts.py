@@ -91,6 +91,11 @@ class MCTS(TensorDictModuleBase):
         rollout_temperature: ``"prior"`` rollouts sample ``softmax(logits / T)``
             (1 = the paper's; 0 = greedy rollouts, only the drawn items vary).
         prior_net: module writing ``logits [N, A]`` from observation keys, or None.
+        prior_temperature: the network's prior is ``softmax(logits / T)``. With greedy
+            rollouts and the paired greedy baseline, the prior's top action scores
+            exactly 0 at its first visits, as do unvisited actions, so PUCT visits an
+            alternative ``a`` only once the top action's count passes ``p(top) / p(a)``;
+            ``T > 1`` flattens the prior and lets more alternatives be tried.
         value_net: module writing ``state_value`` (a score in [-1, 1]); used when
             ``leaf_eval="value"`` (the paper's ablation).
         leaf_eval: ``"rollout"`` or ``"value"``.
@@ -129,6 +134,7 @@ class MCTS(TensorDictModuleBase):
         rollout_policy: str | TensorDictModuleBase = "first-fit",
         prior_net: TensorDictModuleBase | None = None,
         rollout_temperature: float = 1.0,
+        prior_temperature: float = 1.0,
         value_net: TensorDictModuleBase | None = None,
         leaf_eval: str = "rollout",
         oracle: bool = False,
@@ -154,6 +160,10 @@ class MCTS(TensorDictModuleBase):
             raise ValueError(f"leaf_eval must be 'rollout' or 'value', got {leaf_eval!r}")
         if leaf_eval == "value" and value_net is None:
             raise ValueError("leaf_eval='value' needs a value_net")
+        if not float(prior_temperature) > 0:
+            raise ValueError(f"prior_temperature must be > 0, got {prior_temperature!r}")
+        if float(prior_temperature) != 1.0 and prior_net is None:
+            raise ValueError("prior_temperature needs a prior_net (it scales the network's logits)")
         if rollout_policy == "prior" and prior_net is None:
             raise ValueError("rollout_policy='prior' needs a prior_net")
         if not 0.0 <= float(heuristic_prior) <= 1.0:
@@ -181,6 +191,7 @@ class MCTS(TensorDictModuleBase):
         self.dirichlet_alpha = float(dirichlet_alpha)
         self.dirichlet_fraction = float(dirichlet_fraction)
         self.temperature = float(temperature)
+        self.prior_temperature = float(prior_temperature)
         self.paired_baseline = bool(paired_baseline)
         self.rollouts_per_leaf = int(rollouts_per_leaf)
         self.logits_key = logits_key
@@ -373,7 +384,7 @@ class MCTS(TensorDictModuleBase):
         mask = states.get("action_mask")
         if self.prior_net is not None:
             logits = masked_logits(self.prior_net, states, self.logits_key, self.network_dtype)
-            return torch.softmax(logits.double(), -1).nan_to_num(0.0)
+            return torch.softmax(logits.double() / self.prior_temperature, -1).nan_to_num(0.0)
         if heuristic_action is None:
             heuristic_action = self.baseline_policy(states.clone(False)).get("action")
         count = mask.sum(-1, keepdim=True).clamp(min=1)
