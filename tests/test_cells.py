@@ -122,3 +122,16 @@ def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the
     assert recipe["_command"](CELLS["cut1_k0_b1"], cfg) == (
         "python recipes/train.py --algo alphabpp --config recipes/configs/cells/cut1_k0_b1.yaml "
         "--pretrain-teacher '' --lr 0.0002 --rl-iterations 0 --init-network a.pt --run-dir runs/x")
+
+
+def test_search_sweep_pairs_each_setting_with_the_network(capsys):
+    """The sweep recipe runs the cell's search per setting on generated sequences."""
+    import runpy
+
+    ns = runpy.run_path(str(ROOT / "recipes" / "search_sweep.py"), run_name="recipe")
+    ns["main"](["--cell", "rs_k0_b1", "--prior-temperature", "1,2", "--num", "1",
+                "--simulations", "2"])
+    out = capsys.readouterr().out
+    assert "rs_k0_b1 network alone" in out
+    assert "T=1:" in out and "T=2:" in out and out.count("vs network") == 2
+    assert ns["HELD_OUT_SEED"] not in (0, 1000003)  # neither training's seeds nor held-out's
