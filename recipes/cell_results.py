@@ -185,14 +185,28 @@ def item_model(cell: Cell, kind: str) -> ItemModel | None:
                                name=f"{cell.data} training frequencies")
 
 
+def cell_env(cell: Cell) -> dict:
+    """The env settings of ``cell`` (10x10x10, "paper" rules) as ``evaluate`` keywords."""
+    return dict(bin_size=(10, 10, 10), buffer_size=cell.buffer_size, rotations=cell.rotations,
+                rules="paper")
+
+
+def search_kwargs(cell: Cell, network_path: pathlib.Path, simulations: int, items: ItemModel | None,
+                  **overrides) -> dict:
+    """The non-oracle search of the tables: the network as prior and greedy rollouts (bf16),
+    unseen items from ``items``; ``overrides`` are further :class:`MCTS` arguments."""
+    return {"checkpoint": str(network_path), "simulations": simulations, "rollout_policy": "prior",
+            "rollout_temperature": 0.0, "network_dtype": torch.bfloat16, "oracle": False,
+            "item_model": items, **overrides}
+
+
 def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                network_path: pathlib.Path | None = None,
                items: str = "training") -> tuple[dict, dict]:
     """Network alone (test + further, paired with ``best`` and, when it continued from
     another network, with that one) and, optionally, under search."""
     network_path = network_path or cell.network_path
-    env = dict(bin_size=(10, 10, 10), buffer_size=cell.buffer_size, rotations=cell.rotations,
-               rules="paper")
+    env = cell_env(cell)
     net = {"checkpoint": str(network_path)}
     training = training_summary(cell, network_path, runs)
     digest = _file_digest(network_path)
@@ -224,10 +238,8 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
             test_alone, test_data = alone, data
         print(line, flush=True)
     if simulations:
-        search = evaluate("mcts", test_data, policy_kwargs={
-            **net, "simulations": simulations, "rollout_policy": "prior",
-            "rollout_temperature": 0.0, "network_dtype": torch.bfloat16, "oracle": False,
-            "item_model": item_model(cell, items)}, **env)
+        search = evaluate("mcts", test_data, policy_kwargs=search_kwargs(
+            cell, network_path, simulations, item_model(cell, items)), **env)
         out["search"] = {"simulations": simulations, "oracle": False, "item_model": items,
                          "result": _cell_stats(search),
                          "search_minus_network": paired_difference(search, test_alone)}

@@ -18,11 +18,9 @@ import pathlib
 import sys
 import time
 
-import torch
-
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
 
-from cell_results import CELLS, item_model  # noqa: E402
+from cell_results import CELLS, cell_env, item_model, search_kwargs  # noqa: E402
 
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
 
@@ -45,19 +43,15 @@ def main(argv: list[str] | None = None) -> None:
     set_threads(args.threads)
     cell = CELLS[args.cell]
     temperatures = [float(t) for t in args.prior_temperature.split(",")]
-    env = dict(bin_size=(10, 10, 10), buffer_size=cell.buffer_size, rotations=cell.rotations,
-               rules="paper")
+    env = cell_env(cell)
     data = load_dataset(cell.data, 1, args.num, seed=args.seed)
-    net = {"checkpoint": str(cell.network_path)}
-    alone = evaluate("network", data, policy_kwargs=net, **env)
+    alone = evaluate("network", data, policy_kwargs={"checkpoint": str(cell.network_path)}, **env)
     print(f"{cell.name} network alone: {100 * alone.summary()['mean']['utilization']:.1f}%", flush=True)
     items = item_model(cell, "training")
     for temperature in temperatures:
         start = time.perf_counter()
-        search = evaluate("mcts", data, policy_kwargs={
-            **net, "simulations": args.simulations, "rollout_policy": "prior",
-            "rollout_temperature": 0.0, "network_dtype": torch.bfloat16, "oracle": False,
-            "item_model": items, "prior_temperature": temperature}, **env)
+        search = evaluate("mcts", data, policy_kwargs=search_kwargs(
+            cell, cell.network_path, args.simulations, items, prior_temperature=temperature), **env)
         d = paired_difference(search, alone)
         print(f"{cell.name} T={temperature:g}: {100 * search.summary()['mean']['utilization']:.1f}%, "
               f"vs network {100 * d['mean']:+.2f} ± {100 * d['stderr']:.2f} "
