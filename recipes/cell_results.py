@@ -41,14 +41,13 @@ import pathlib
 import shlex
 import sys
 
-import torch
-
 from rlpack.algorithms.alphabpp import AlphaBPPConfig
 from rlpack.algorithms.cells import CELLS, Cell, cell_config
 from rlpack.atomic import write_json
 from rlpack.data import make_sequences
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads, versions
 from rlpack.models import load_checkpoint
+from rlpack.models.precision import resolve_precision
 from rlpack.planners.items import ItemModel
 from rlpack.training import read_metric
 from rlpack.training.loop import MAY_CHANGE_ON_RESUME  # run control, not what is learnt
@@ -193,10 +192,11 @@ def cell_env(cell: Cell) -> dict:
 
 def search_kwargs(cell: Cell, network_path: pathlib.Path, simulations: int, items: ItemModel | None,
                   **overrides) -> dict:
-    """The non-oracle search of the tables: the network as prior and greedy rollouts (bf16),
-    unseen items from ``items``; ``overrides`` are further :class:`MCTS` arguments."""
+    """The non-oracle search of the tables: the network as prior and greedy rollouts (bf16
+    where this CPU runs it fast, else float32: emulated bf16 is ~20x slower), unseen items
+    from ``items``; ``overrides`` are further :class:`MCTS` arguments."""
     return {"checkpoint": str(network_path), "simulations": simulations, "rollout_policy": "prior",
-            "rollout_temperature": 0.0, "network_dtype": torch.bfloat16, "oracle": False,
+            "rollout_temperature": 0.0, "network_dtype": resolve_precision("auto"), "oracle": False,
             "item_model": items, **overrides}
 
 

@@ -21,11 +21,10 @@ import shlex
 import sys
 import time
 
-import torch
-
 from rlpack.algorithms.alphabpp import AlphaBPPConfig, make_item_model
 from rlpack.algorithms.common import make_env, make_eval_set
 from rlpack.evaluation import evaluate, set_threads, versions, write_json
+from rlpack.models.precision import resolve_precision
 
 # name -> MCTS settings (besides the network as prior and "prior" rollouts)
 SETTINGS = {
@@ -73,7 +72,7 @@ def main(argv: list[str] | None = None) -> dict:
         if setting.pop("item_model", None) == "training":
             setting["item_model"] = training_items
         kwargs = {"checkpoint": args.checkpoint, "simulations": args.simulations,
-                  "rollout_policy": "prior", "network_dtype": torch.bfloat16, **setting}
+                  "rollout_policy": "prior", "network_dtype": resolve_precision("auto"), **setting}
         run(name, "mcts", kwargs, bool(setting.get("oracle")))
     doc = {"checkpoint": args.checkpoint, "held_out": f"{args.num} generated {args.data} sequences "
            f"(seed {cfg.eval_seed})", "simulations": args.simulations, "rows": rows,

@@ -124,14 +124,25 @@ def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the
         "--pretrain-teacher '' --lr 0.0002 --rl-iterations 0 --init-network a.pt --run-dir runs/x")
 
 
-def test_search_sweep_pairs_each_setting_with_the_network(capsys):
-    """The sweep recipe runs the cell's search per setting on generated sequences."""
+def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
+    """The sweep recipe runs the cell's search per setting on generated sequences and merges
+    each setting's row into its results file (a rerun replaces, a new setting adds)."""
+    import json
     import runpy
 
     ns = runpy.run_path(str(ROOT / "recipes" / "search_sweep.py"), run_name="recipe")
-    ns["main"](["--cell", "rs_k0_b1", "--prior-temperature", "1,2", "--num", "1",
-                "--simulations", "2"])
+    out_file = tmp_path / "sweep.json"
+    common = ["--cell", "rs_k0_b1", "--num", "1", "--simulations", "2", "--out", str(out_file)]
+    ns["main"]([*common, "--set", "", "--set", "prior_temperature=2"])
     out = capsys.readouterr().out
     assert "rs_k0_b1 network alone" in out
-    assert "T=1:" in out and "T=2:" in out and out.count("vs network") == 2
+    assert "[tables]:" in out and "[prior_temperature=2]:" in out and out.count("vs network") == 2
+    ns["main"]([*common, "--set", "root_selection=halving,considered_actions=2"])
+    rows = json.loads(out_file.read_text())["rows"]
+    assert [r["setting"] for r in rows] == [
+        {}, {"prior_temperature": 2}, {"root_selection": "halving", "considered_actions": 2}]
+    ns["main"]([*common, "--set", ""])
+    assert len(json.loads(out_file.read_text())["rows"]) == 3
     assert ns["HELD_OUT_SEED"] not in (0, 1000003)  # neither training's seeds nor held-out's
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        ns["parse_setting"]("q_scale")

@@ -69,6 +69,7 @@ from rlpack.envs import core
 from rlpack.envs.rules import rule_name
 
 from . import kernels
+from .halving import considered_mask, halving_action, halving_select, row_schedules
 from .items import ItemModel, hidden_count, simulated_sequence, visible_sequence
 from .rollout import EnvModel, LogitsPolicy, make_rollout_policy, masked_logits, rollout, value_scores
 from .tree import (Tree, backward, empty_tree, expand, reset_tree, root_action, root_policy,
@@ -105,6 +106,12 @@ class MCTS(TensorDictModuleBase):
         size_range: ``(min, max)`` side of the default item model; default: the env's
             generator range, else ``(2, 5)``.
         c_puct: exploration constant of PUCT (scores are in [-1, 1]).
+        root_selection: ``"puct"`` (the paper's) or ``"halving"``: sequential halving over
+            the ``considered_actions`` root actions of highest prior, equal simulations per
+            survivor (:mod:`rlpack.planners.halving`); below the root the search stays PUCT.
+            Torch backend only.
+        considered_actions: ``m`` of ``"halving"``.
+        q_scale: ``"halving"`` scores ``log p(a) + q_scale * Q(a)``.
         heuristic_prior: without ``prior_net``, prior mass on the baseline heuristic's action.
         dirichlet_alpha: root Dirichlet noise concentration (0 = no noise).
         dirichlet_fraction: weight of the noise in the root prior.
@@ -141,6 +148,9 @@ class MCTS(TensorDictModuleBase):
         item_model: ItemModel | None = None,
         size_range: Sequence[int] | None = None,
         c_puct: float = 0.3,
+        root_selection: str = "puct",
+        considered_actions: int = 8,
+        q_scale: float = 100.0,
         heuristic_prior: float = 0.5,
         dirichlet_alpha: float = 0.0,
         dirichlet_fraction: float = 0.25,
@@ -174,6 +184,13 @@ class MCTS(TensorDictModuleBase):
             raise ValueError(f"dirichlet_fraction must be in [0, 1], got {dirichlet_fraction!r}")
         if int(rollouts_per_leaf) < 1:
             raise ValueError(f"rollouts_per_leaf must be >= 1, got {rollouts_per_leaf!r}")
+        if root_selection not in ("puct", "halving"):
+            raise ValueError(f"root_selection must be 'puct' or 'halving', got {root_selection!r}")
+        if int(considered_actions) < 1 or not float(q_scale) >= 0:
+            raise ValueError(f"need considered_actions >= 1 and q_scale >= 0, got "
+                             f"{considered_actions!r}, {q_scale!r}")
+        if root_selection == "halving" and backend == "numba":
+            raise ValueError("root_selection='halving' runs on the torch backend only")
         if backend not in ("auto", "numba", "torch"):
             raise ValueError(f"backend must be 'auto', 'numba' or 'torch', got {backend!r}")
 
@@ -187,6 +204,9 @@ class MCTS(TensorDictModuleBase):
         self.leaf_eval = leaf_eval
         self.oracle = bool(oracle)
         self.c_puct = float(c_puct)
+        self.root_selection = root_selection
+        self.considered_actions = int(considered_actions)
+        self.q_scale = float(q_scale)
         self.heuristic_prior = float(heuristic_prior)
         self.dirichlet_alpha = float(dirichlet_alpha)
         self.dirichlet_fraction = float(dirichlet_fraction)
@@ -212,7 +232,8 @@ class MCTS(TensorDictModuleBase):
         self.rollout_name = rollout_policy if isinstance(rollout_policy, str) else None
         can_compile = (kernels.available() and self.rollout_name in kernels.HEURISTIC_IDS
                        and isinstance(self.rules, str) and self.rules in kernels.RULE_IDS
-                       and prior_net is None and leaf_eval == "rollout" and self.rollouts_per_leaf == 1)
+                       and prior_net is None and leaf_eval == "rollout" and self.rollouts_per_leaf == 1
+                       and root_selection == "puct")
         if backend == "numba" and not can_compile:
             raise ValueError(
                 "backend='numba' needs numba, a rollout heuristic in "
@@ -228,6 +249,7 @@ class MCTS(TensorDictModuleBase):
 
         self.model = EnvModel(env, device=self.device)
         self._workspace: Tree | None = None  # the last search's tree, reused by the next
+        self._considered: Tensor | None = None  # "halving": the last search's considered actions
         self._stream_length = 0  # T' of the current search's simulated streams (see _streams)
         if rollout_policy == "prior":
             self.rollout_policy = LogitsPolicy(prior_net, sample=True, generator=self.device_generator,
@@ -273,7 +295,11 @@ class MCTS(TensorDictModuleBase):
             with torch.no_grad():
                 tree, base_volume = self.search(td if rows.numel() == N else td[rows])
             V = float(np.prod(self.bin_size))
-            action[rows] = root_action(tree, self.temperature, self.device_generator).to(home)
+            if self.root_selection == "halving" and self.temperature == 0:
+                chosen = halving_action(tree, self._considered, self.q_scale)
+            else:
+                chosen = root_action(tree, self.temperature, self.device_generator)
+            action[rows] = chosen.to(home)
             policy[rows] = root_policy(tree).to(home)
             value[rows] = tree.node_values[:, 0].float().to(home)
             baseline[rows] = (base_volume * (10.0 / V)).float().to(home)
@@ -304,6 +330,9 @@ class MCTS(TensorDictModuleBase):
             tree.node_values[:, 0] = (greedy - base_volume) / V
             paired = False
         tree.children_prior[:, 0] = self._root_prior(root, base_first)
+        if self.root_selection == "halving":
+            self._considered = considered_mask(tree.children_prior[:, 0], root.get("action_mask"),
+                                               self.considered_actions)
         search = self._search_numba if self.backend == "numba" else self._search_torch
         paired_volume = search(tree, root, visible, hidden_from, draws, base_volume,
                                base_first if paired else None)
@@ -407,6 +436,9 @@ class MCTS(TensorDictModuleBase):
         V = float(np.prod(self.bin_size))
         oracle_stream = self._stream_td(root, visible, hidden_from, draws, 0) if self.oracle else None
         paired_volume = torch.zeros(R, dtype=torch.float64, device=dev)
+        halving = self.root_selection == "halving"
+        if halving:
+            schedule = row_schedules(self._considered.sum(-1), self.simulations)
         for s in range(self.simulations):
             state = oracle_stream.clone(False) if self.oracle else self._stream_td(
                 root, visible, hidden_from, draws, s + 1)
@@ -421,8 +453,12 @@ class MCTS(TensorDictModuleBase):
             mask = state.get("action_mask")
             # read-backs a tree level (host syncs on a GPU): active.any(), the new rows'
             # indices, and the model's step; masks are applied by index or torch.where
+            at_root = True
             while bool(active.any()):
-                action = torch.where(active, select_action(tree, node, mask, self.c_puct), 0)
+                action = (halving_select(tree, self._considered, schedule[:, s], self.q_scale)
+                          if halving and at_root else select_action(tree, node, mask, self.c_puct))
+                action = torch.where(active, action, 0)
+                at_root = False
                 state.set("action", action)
                 state.set("done", (~active)[:, None])
                 nxt = self.model.step(state)
@@ -511,4 +547,4 @@ class MCTS(TensorDictModuleBase):
     def extra_repr(self) -> str:
         return (f"simulations={self.simulations}, oracle={self.oracle}, backend={self.backend!r}, "
                 f"rollout={self.rollout_name or type(self.rollout_policy).__name__}, "
-                f"leaf_eval={self.leaf_eval!r}, c_puct={self.c_puct}")
+                f"leaf_eval={self.leaf_eval!r}, c_puct={self.c_puct}, root={self.root_selection!r}")
