@@ -12,6 +12,9 @@ each paired against the ``best`` heuristic on the same sequences; with
 greedy network rollouts also plays 1..100, paired against the network alone; its unseen
 items are drawn from the cell's generator's item frequencies (``--item-model training``,
 1000 generated training sequences: what the robot may know of its supply) or uniformly.
+``--root-selection halving`` runs the same search with sequential halving at the root
+(:data:`HALVING`, the setting chosen with ``recipes/search_sweep.py`` on generated
+sequences) in its own row, beside the paper's PUCT row.
 
 Rows (network alone; search) go to ``docs/results/cells.json`` (the rows format of
 ``recipes/results_table.py``, merged cell by cell), the paired figures and each run's
@@ -27,6 +30,7 @@ e.g. a search-loop run's network before it replaces the committed one)::
 
     python recipes/cell_results.py                              # all cells, no search
     python recipes/cell_results.py --cells cut2_k0_b3 --simulations 100
+    python recipes/cell_results.py --cells cut2_k0_b1 --simulations 100 --root-selection halving
     python recipes/cell_results.py --cells cut1_k0_b1 --network runs/search_cut1_k0_b1/network_best.pt
 """
 
@@ -65,6 +69,15 @@ DESCRIPTION = ("Each cell's committed network (docs/results/networks/CELL.pt), t
                "101..300: docs/studies/cells.json.")
 SEARCH_LABEL = ("Non-oracle MCTS, {sims} sims, the cell's trained network as prior and greedy "
                 "rollouts, unseen items drawn from {items} (rlpack)")
+HALVING_LABEL = ("Non-oracle MCTS with sequential halving at the root (m={m}, q_scale {q:g}), "
+                 "{sims} sims, the cell's trained network as prior and greedy rollouts, unseen "
+                 "items drawn from {items} (rlpack)")
+#: the halving search of the tables: chosen on 60 generated CUT-2 sequences (seed 424242;
+#: docs/studies/search_sweep.json), never on a test file
+HALVING = {"root_selection": "halving", "considered_actions": 4, "q_scale": 100.0}
+#: root selection -> (study key, row label prefix, MCTS arguments)
+SEARCHES = {"puct": ("search", "Non-oracle MCTS,", {}),
+            "halving": ("search_halving", "Non-oracle MCTS with sequential halving", HALVING)}
 ITEM_MODELS = {"training": "the data set's training frequencies", "uniform": "uniform types"}
 ITEM_SEQUENCES = 1000  # generated training sequences (seed 0) the "training" item model counts
 
@@ -202,9 +215,10 @@ def search_kwargs(cell: Cell, network_path: pathlib.Path, simulations: int, item
 
 def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                network_path: pathlib.Path | None = None,
-               items: str = "training") -> tuple[dict, dict]:
+               items: str = "training", root_selection: str = "puct") -> dict:
     """Network alone (test + further, paired with ``best`` and, when it continued from
-    another network, with that one) and, optionally, under search."""
+    another network, with that one) and, optionally, under search (``root_selection``:
+    a key of :data:`SEARCHES`)."""
     network_path = network_path or cell.network_path
     env = cell_env(cell)
     net = {"checkpoint": str(network_path)}
@@ -238,13 +252,14 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
             test_alone, test_data = alone, data
         print(line, flush=True)
     if simulations:
+        key, _, setting = SEARCHES[root_selection]
         search = evaluate("mcts", test_data, policy_kwargs=search_kwargs(
-            cell, network_path, simulations, item_model(cell, items)), **env)
-        out["search"] = {"simulations": simulations, "oracle": False, "item_model": items,
-                         "result": _cell_stats(search),
-                         "search_minus_network": paired_difference(search, test_alone)}
-        print(f"{cell.name}  search: {search.summary()['mean']['utilization']:.4f} paired vs "
-              f"network {out['search']['search_minus_network']['mean'] * 100:+.2f}", flush=True)
+            cell, network_path, simulations, item_model(cell, items), **setting), **env)
+        out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
+                    "setting": setting, "result": _cell_stats(search),
+                    "search_minus_network": paired_difference(search, test_alone)}
+        print(f"{cell.name}  search ({root_selection}): {search.summary()['mean']['utilization']:.4f} "
+              f"paired vs network {out[key]['search_minus_network']['mean'] * 100:+.2f}", flush=True)
     return out
 
 
@@ -264,9 +279,7 @@ def record(out: dict, command: str) -> None:
     """Merge one cell's figures into the rows and study files (under a lock, so several
     processes may score cells side by side)."""
     cell = CELLS[out["cell"]]
-    search = out.get("search")
-    search_label = None if search is None else SEARCH_LABEL.format(
-        sims=search["simulations"], items=ITEM_MODELS[search.get("item_model", "uniform")])
+    fresh = [k for k, _, _ in SEARCHES.values() if k in out]  # searched by this run
     with open(ROWS.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
@@ -275,11 +288,13 @@ def record(out: dict, command: str) -> None:
         study = _study()
         key = cell.name if out["committed"] else f"{cell.name} ({out['network']})"
         previous = study["cells"].get(key, {})
-        if "search" not in out:
-            if previous.get("network_sha256") == out["network_sha256"] and "search" in previous:
-                out["search"] = previous["search"]  # same network: its search figures stand
+        for search_key, prefix, _ in SEARCHES.values():
+            if search_key in out:
+                continue
+            if previous.get("network_sha256") == out["network_sha256"] and search_key in previous:
+                out[search_key] = previous[search_key]  # same network: its search figures stand
             elif out["committed"]:  # another network: its old search row no longer describes it
-                rows_file["rows"] = _drop_cell(rows_file["rows"], "Non-oracle MCTS", cell)
+                rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell)
         study["cells"][key] = out
         label = network_label(out["training"])
         # the committed network has one row per cell; another file (--network) one per label
@@ -288,14 +303,26 @@ def record(out: dict, command: str) -> None:
             rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell, out["committed"])
         _merge_row(rows_file["rows"], label, cell,
                    {**out["test"]["network"], "paired": out["test"]["network_minus_best"]}, command)
-        if search_label is not None:
-            rows_file["rows"] = _drop_cell(rows_file["rows"], "Non-oracle MCTS", cell)
-            _merge_row(rows_file["rows"], search_label, cell,
-                       {**out["search"]["result"], "paired": out["search"]["search_minus_network"]},
-                       command)
+        for search_key, prefix, _ in SEARCHES.values():
+            if search_key not in fresh:  # a search row kept from before keeps its command
+                continue
+            search = out[search_key]
+            rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell)
+            _merge_row(rows_file["rows"], search_label(search), cell,
+                       {**search["result"], "paired": search["search_minus_network"]}, command)
         study["versions"] = versions()
         write_json(STUDY, study)
         write_json(ROWS, rows_file)
+
+
+def search_label(search: dict) -> str:
+    """A search row's name: PUCT (the paper's) or halving at the root, with its settings."""
+    items = ITEM_MODELS[search.get("item_model", "uniform")]
+    setting = search.get("setting") or {}
+    if setting.get("root_selection") == "halving":
+        return HALVING_LABEL.format(m=setting["considered_actions"], q=setting["q_scale"],
+                                    sims=search["simulations"], items=items)
+    return SEARCH_LABEL.format(sims=search["simulations"], items=items)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -306,6 +333,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="where the cells' run dirs are (training summaries)")
     p.add_argument("--item-model", choices=list(ITEM_MODELS), default="training",
                    help="the search's unseen items: the generator's training frequencies or uniform")
+    p.add_argument("--root-selection", choices=list(SEARCHES), default="puct",
+                   help="the search's root: PUCT (the paper's) or sequential halving (HALVING)")
     p.add_argument("--network", type=pathlib.Path, default=None,
                    help="score this network file in the cell's place (one --cells only)")
     p.add_argument("--threads", type=int, default=1)
@@ -320,7 +349,7 @@ def main(argv: list[str] | None = None) -> None:
     command = "python recipes/cell_results.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     for name in args.cells:
         record(score_cell(CELLS[name], args.simulations, args.runs, args.network,
-                          args.item_model), command)
+                          args.item_model, args.root_selection), command)
     print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
 
 

@@ -146,3 +146,29 @@ def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
     assert ns["HELD_OUT_SEED"] not in (0, 1000003)  # neither training's seeds nor held-out's
     with pytest.raises(ValueError, match="KEY=VALUE"):
         ns["parse_setting"]("q_scale")
+
+
+def test_cell_results_keeps_a_puct_and_a_halving_search_row_per_cell(tmp_path):
+    """A halving search adds its own row; the PUCT row of the same network, and its command,
+    stay; a new network drops both search rows."""
+    import json
+
+    recipe = _cell_results()
+    record = recipe["record"]
+    record.__globals__.update(ROWS=tmp_path / "rows.json", STUDY=tmp_path / "study.json")
+    part = {"network": {"utilization": 0.7, "packed_items": 20.0}, "network_minus_best": {"mean": 0.0}}
+    search = {"simulations": 4, "item_model": "training", "result": {"utilization": 0.72},
+              "search_minus_network": {"mean": 0.02}}
+    base = {"cell": "cut2_k0_b1", "network": "n.pt", "network_sha256": "aa", "committed": True,
+            "training": {"pretrain_teacher": "best", "rl_stage": True}, "test": part, "further": part}
+    record({**base, "search": {**search, "setting": {}}}, "cmd-puct")
+    record({**base, "search_halving": {**search, "setting": recipe["HALVING"]}}, "cmd-halving")
+    rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
+    searches = {("halving" if "halving" in r["method"] else "puct"): r["commands"]["cut2"]
+                for r in rows if r["method"].startswith("Non-oracle MCTS")}
+    assert searches == {"puct": "cmd-puct", "halving": "cmd-halving"}
+    study = json.loads((tmp_path / "study.json").read_text())["cells"]["cut2_k0_b1"]
+    assert {"search", "search_halving"} <= set(study)
+    record({**base, "network_sha256": "bb"}, "cmd-new-network")
+    rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
+    assert not [r for r in rows if r["method"].startswith("Non-oracle MCTS")]
