@@ -63,7 +63,7 @@ def zhao_path(name: str, root: PathLike | None = None) -> pathlib.Path:
     if name not in ZHAO_FILES:
         raise ValueError(f"unknown Zhao data set {name!r}; valid names: {sorted(ZHAO_FILES)}")
     if root is None:
-        root = os.environ.get("RLPACK_ZHAO_DIR")
+        root = os.environ.get("RLPACK_ZHAO_DIR") or None  # set but empty: unset
     if root is None:
         repo_root = pathlib.Path(__file__).resolve().parents[2]
         root = repo_root.parent / "shared" / "datasets" / "zhao2021"
