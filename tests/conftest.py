@@ -100,3 +100,13 @@ def ref() -> SimpleNamespace:
     """The per-cell reference: ``rule``, ``cell``, ``feasible``, ``mask``, ``place``."""
     return SimpleNamespace(rule=ref_rule, cell=ref_cell, feasible=ref_feasible, mask=ref_mask,
                            place=ref_place)
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One torch thread for a module: the search's torch path is many small ops, and on a
+    busy 2-core machine one thread is far faster (use: ``pytestmark = pytest.mark.usefixtures``)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

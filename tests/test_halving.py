@@ -16,12 +16,7 @@ TINY_SEQ = [[2, 2, 1], [3, 3, 3], [2, 1, 1], [3, 3, 1], [3, 1, 3]]  # as in test
 TINY_OPT = 42
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_schedule_rounds():

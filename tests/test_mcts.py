@@ -20,13 +20,7 @@ from rlpack.planners.tree import (backward, empty_tree, expand, puct_scores, res
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """The torch path is many small ops: on a busy 2-core machine one thread is far faster."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 # a 4x4x4 bin, b=2: first-fit's first action (slot 0 in the corner) can reach at most 6
 # cells; the optimum, 42, needs the 3x3x3 item (slot 1) first: actions 16, 17, 20, 21
