@@ -249,7 +249,6 @@ class MCTS(TensorDictModuleBase):
 
         self.model = EnvModel(env, device=self.device)
         self._workspace: Tree | None = None  # the last search's tree, reused by the next
-        self._considered: Tensor | None = None  # "halving": the last search's considered actions
         self._stream_length = 0  # T' of the current search's simulated streams (see _streams)
         if rollout_policy == "prior":
             self.rollout_policy = LogitsPolicy(prior_net, sample=True, generator=self.device_generator,
@@ -296,7 +295,8 @@ class MCTS(TensorDictModuleBase):
                 tree, base_volume = self.search(td if rows.numel() == N else td[rows])
             V = float(np.prod(self.bin_size))
             if self.root_selection == "halving" and self.temperature == 0:
-                chosen = halving_action(tree, self._considered, self.q_scale)
+                root_mask = td.get("action_mask") if rows.numel() == N else td.get("action_mask")[rows]
+                chosen = halving_action(tree, self._considered(tree, root_mask), self.q_scale)
             else:
                 chosen = root_action(tree, self.temperature, self.device_generator)
             action[rows] = chosen.to(home)
@@ -330,15 +330,18 @@ class MCTS(TensorDictModuleBase):
             tree.node_values[:, 0] = (greedy - base_volume) / V
             paired = False
         tree.children_prior[:, 0] = self._root_prior(root, base_first)
-        if self.root_selection == "halving":
-            self._considered = considered_mask(tree.children_prior[:, 0], root.get("action_mask"),
-                                               self.considered_actions)
         search = self._search_numba if self.backend == "numba" else self._search_torch
         paired_volume = search(tree, root, visible, hidden_from, draws, base_volume,
                                base_first if paired else None)
         if paired:  # report the baseline's mean return over the simulations' streams
             base_volume = (base_volume + paired_volume) / (self.simulations + 1)
         return tree, base_volume
+
+    def _considered(self, tree: Tree, root_mask: Tensor) -> Tensor:
+        """"halving": the root's considered actions ``[R, A]``, a pure function of the root's
+        prior and feasibility, so the search and the decision compute the same set."""
+        return considered_mask(tree.children_prior[:, 0], root_mask.to(self.device),
+                               self.considered_actions)
 
     # ------------------------------------------------------------------ set-up
     def _tree(self, rows: int) -> Tree:
@@ -438,7 +441,8 @@ class MCTS(TensorDictModuleBase):
         paired_volume = torch.zeros(R, dtype=torch.float64, device=dev)
         halving = self.root_selection == "halving"
         if halving:
-            schedule = row_schedules(self._considered.sum(-1), self.simulations)
+            considered = self._considered(tree, root.get("action_mask"))
+            schedule = row_schedules(considered.sum(-1), self.simulations)
         for s in range(self.simulations):
             state = oracle_stream.clone(False) if self.oracle else self._stream_td(
                 root, visible, hidden_from, draws, s + 1)
@@ -455,7 +459,7 @@ class MCTS(TensorDictModuleBase):
             # indices, and the model's step; masks are applied by index or torch.where
             at_root = True
             while bool(active.any()):
-                action = (halving_select(tree, self._considered, schedule[:, s], self.q_scale)
+                action = (halving_select(tree, considered, schedule[:, s], self.q_scale)
                           if halving and at_root else select_action(tree, node, mask, self.c_puct))
                 action = torch.where(active, action, 0)
                 at_root = False
