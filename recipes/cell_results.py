@@ -14,7 +14,8 @@ items are drawn from the cell's generator's item frequencies (``--item-model tra
 1000 generated training sequences: what the robot may know of its supply) or uniformly.
 ``--root-selection halving`` runs the same search with sequential halving at the root
 (:data:`HALVING`, the setting chosen with ``recipes/search_sweep.py`` on generated
-sequences) in its own row, beside the paper's PUCT row.
+sequences, or a cell's own choice in :data:`HALVING_BY_CELL`) in its own row, beside the
+paper's PUCT row.
 
 Rows (network alone; search) go to ``docs/results/cells.json`` (the rows format of
 ``recipes/results_table.py``, merged cell by cell), the paired figures and each run's
@@ -75,11 +76,33 @@ HALVING_LABEL = ("Non-oracle MCTS with sequential halving at the root (m={m}, q_
 #: the halving search of the tables: chosen on 60 generated CUT-2 sequences (seed 424242;
 #: docs/studies/search_sweep.json), never on a test file
 HALVING = {"root_selection": "halving", "considered_actions": 4, "q_scale": 100.0}
-#: root selection -> (study key, row label prefix, MCTS arguments)
-SEARCHES = {"puct": ("search", "Non-oracle MCTS,", {}),
-            "halving": ("search_halving", "Non-oracle MCTS with sequential halving", HALVING)}
+#: cells whose own sweep (``recipes/search_sweep.py``, 60 generated sequences of the cell's
+#: data set, seed 424242; docs/studies/search_sweep.json) chose another halving setting
+HALVING_BY_CELL: dict[str, dict] = {
+    "rs_k0_b1": {"q_scale": 300.0},  # +2.58 ± 1.33 vs q_scale 100's +0.70 ± 1.19, m=8's -0.09
+}
+#: root selection -> (study key, row label prefix)
+SEARCHES = {"puct": ("search", "Non-oracle MCTS,"),
+            "halving": ("search_halving", "Non-oracle MCTS with sequential halving")}
 ITEM_MODELS = {"training": "the data set's training frequencies", "uniform": "uniform types"}
 ITEM_SEQUENCES = 1000  # generated training sequences (seed 0) the "training" item model counts
+
+
+def search_setting(root_selection: str, cell: str) -> dict:
+    """The MCTS arguments of a cell's search row: none for PUCT (the paper's), else
+    :data:`HALVING` with the cell's own choice (:data:`HALVING_BY_CELL`) on top.
+
+    Examples:
+        >>> search_setting("puct", "cut2_k0_b1")
+        {}
+        >>> search_setting("halving", "cut2_k0_b1")["considered_actions"]
+        4
+    """
+    if root_selection == "puct":
+        return {}
+    if root_selection != "halving":
+        raise ValueError(f"root_selection is one of {list(SEARCHES)}, got {root_selection!r}")
+    return {**HALVING, **HALVING_BY_CELL.get(cell, {})}
 
 
 def _cell_stats(result) -> dict:
@@ -252,7 +275,7 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
             test_alone, test_data = alone, data
         print(line, flush=True)
     if simulations:
-        key, _, setting = SEARCHES[root_selection]
+        key, setting = SEARCHES[root_selection][0], search_setting(root_selection, cell.name)
         search = evaluate("mcts", test_data, policy_kwargs=search_kwargs(
             cell, network_path, simulations, item_model(cell, items), **setting), **env)
         out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
@@ -279,7 +302,7 @@ def record(out: dict, command: str) -> None:
     """Merge one cell's figures into the rows and study files (under a lock, so several
     processes may score cells side by side)."""
     cell = CELLS[out["cell"]]
-    fresh = [k for k, _, _ in SEARCHES.values() if k in out]  # searched by this run
+    fresh = [k for k, _ in SEARCHES.values() if k in out]  # searched by this run
     with open(ROWS.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
@@ -288,7 +311,7 @@ def record(out: dict, command: str) -> None:
         study = _study()
         key = cell.name if out["committed"] else f"{cell.name} ({out['network']})"
         previous = study["cells"].get(key, {})
-        for search_key, prefix, _ in SEARCHES.values():
+        for search_key, prefix in SEARCHES.values():
             if search_key in out:
                 continue
             if previous.get("network_sha256") == out["network_sha256"] and search_key in previous:
@@ -303,7 +326,7 @@ def record(out: dict, command: str) -> None:
             rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell, out["committed"])
         _merge_row(rows_file["rows"], label, cell,
                    {**out["test"]["network"], "paired": out["test"]["network_minus_best"]}, command)
-        for search_key, prefix, _ in SEARCHES.values():
+        for search_key, prefix in SEARCHES.values():
             if search_key not in fresh:  # a search row kept from before keeps its command
                 continue
             search = out[search_key]
@@ -334,7 +357,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--item-model", choices=list(ITEM_MODELS), default="training",
                    help="the search's unseen items: the generator's training frequencies or uniform")
     p.add_argument("--root-selection", choices=list(SEARCHES), default="puct",
-                   help="the search's root: PUCT (the paper's) or sequential halving (HALVING)")
+                   help="the search's root: PUCT (the paper's) or sequential halving (search_setting)")
     p.add_argument("--network", type=pathlib.Path, default=None,
                    help="score this network file in the cell's place (one --cells only)")
     p.add_argument("--threads", type=int, default=1)

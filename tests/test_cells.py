@@ -172,3 +172,17 @@ def test_cell_results_keeps_a_puct_and_a_halving_search_row_per_cell(tmp_path):
     record({**base, "network_sha256": "bb"}, "cmd-new-network")
     rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
     assert not [r for r in rows if r["method"].startswith("Non-oracle MCTS")]
+
+
+def test_a_cells_own_halving_setting_overrides_the_tables_and_names_its_row():
+    recipe = _cell_results()
+    search_setting = recipe["search_setting"]
+    assert search_setting("puct", "rs_k0_b1") == {}
+    search_setting.__globals__["HALVING_BY_CELL"] = {"rs_k0_b1": {"q_scale": 300.0}}
+    setting = search_setting("halving", "rs_k0_b1")
+    assert setting == {**recipe["HALVING"], "q_scale": 300.0}
+    assert search_setting("halving", "cut2_k0_b1") == recipe["HALVING"]
+    label = recipe["search_label"]({"simulations": 100, "item_model": "training", "setting": setting})
+    assert "(m=4, q_scale 300)" in label
+    with pytest.raises(ValueError, match="root_selection is one of"):
+        search_setting("gumbel", "rs_k0_b1")
