@@ -80,6 +80,7 @@ HALVING = {"root_selection": "halving", "considered_actions": 4, "q_scale": 100.
 #: data set, seed 424242; docs/studies/search_sweep.json) chose another halving setting
 HALVING_BY_CELL: dict[str, dict] = {
     "rs_k0_b1": {"q_scale": 300.0},  # +2.58 ± 1.33 vs q_scale 100's +0.70 ± 1.19, m=8's -0.09
+    "cut1_k1_b1": {"q_scale": 300.0},  # +2.39 ± 1.62 vs q_scale 100's +1.55 ± 1.51, m=8's +0.26
 }
 #: root selection -> (study key, row label prefix)
 SEARCHES = {"puct": ("search", "Non-oracle MCTS,"),
