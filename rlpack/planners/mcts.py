@@ -295,8 +295,7 @@ class MCTS(TensorDictModuleBase):
                 tree, base_volume = self.search(td if rows.numel() == N else td[rows])
             V = float(np.prod(self.bin_size))
             if self.root_selection == "halving" and self.temperature == 0:
-                root_mask = td.get("action_mask") if rows.numel() == N else td.get("action_mask")[rows]
-                chosen = halving_action(tree, self._considered(tree, root_mask), self.q_scale)
+                chosen = halving_action(tree, self._considered(tree, mask[rows]), self.q_scale)
             else:
                 chosen = root_action(tree, self.temperature, self.device_generator)
             action[rows] = chosen.to(home)
