@@ -58,9 +58,23 @@ def test_master_weights_stay_float32_and_the_weights_are_portable():
     # a checkpoint of the fast net loads into a plain float32 net and computes exactly as it
     plain = _net(seed=1)
     plain.load_state_dict(fast.state_dict())
-    back = fast.set_precision(None)
+    back = fast.set_precision(None, channels_last=False)
     assert back.compute_dtype is None
     assert torch.equal(plain(hm, buf)[0], back(hm, buf)[0])
+
+
+def test_float32_on_a_cpu_takes_the_channels_last_layout_and_computes_the_same():
+    ref, cl = _net(), _net().set_precision(None)
+    assert cl.channels_last and not ref.channels_last and cl.compute_dtype is None
+    assert all(p.is_contiguous(memory_format=torch.channels_last)
+               for p in cl.policy_trunk.parameters() if p.dim() == 4)
+    hm, buf = _inputs()
+    (l_ref, v_ref), (l_cl, v_cl) = ref(hm, buf), cl(hm, buf)
+    assert torch.allclose(l_cl, l_ref, atol=1e-5) and torch.allclose(v_cl, v_ref, atol=1e-5)
+    (l_cl.logsumexp(-1).sum() + v_cl.sum()).backward()
+    (l_ref.logsumexp(-1).sum() + v_ref.sum()).backward()
+    assert all(torch.allclose(a.grad, b.grad, atol=1e-5) for a, b in zip(cl.parameters(), ref.parameters()))
+    assert not _net().set_precision(None, channels_last=False).channels_last
 
 
 def test_float64_nets_keep_their_dtype():

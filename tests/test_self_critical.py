@@ -138,3 +138,28 @@ def test_fit_policy_lr_decay_and_rl_config_errors():
         with pytest.raises(ValueError, match=field):
             AlphaBPPConfig(**{**TINY, field: value})
     assert math.isclose(AlphaBPPConfig().rl_lr, 2e-5)
+
+
+def test_leaving_out_zero_advantage_decisions_changes_neither_loss_nor_gradient():
+    net, seqs = _net(), _sequences(4)
+    batch, _ = paired_episodes(net, seqs, samples=3, env_kwargs=ENV,
+                               generator=torch.Generator().manual_seed(2))
+    batch.set("advantage", torch.where(batch["episode"] % 2 == 0, 0.0, batch["advantage"]))
+    assert 0 < torch.count_nonzero(batch["advantage"]) < batch.shape[0]
+    loss = self_critical_loss(net, batch, episodes=12)
+    grads = torch.autograd.grad(loss, list(net.policy_parameters()))
+    logits = net.policy_logits(batch["height_map"], batch["buffer"])
+    log_p = torch.log_softmax(logits.masked_fill(~batch["action_mask"], -torch.inf), -1)
+    full = -(batch["advantage"] * log_p.gather(1, batch["action"][:, None]).squeeze(1)).sum() / 12
+    full_grads = torch.autograd.grad(full, list(net.policy_parameters()))
+    assert float(loss) == pytest.approx(float(full), rel=1e-5)
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(grads, full_grads))
+
+
+def test_a_batch_of_zero_advantages_still_gives_a_zero_gradient_for_the_optimiser():
+    net, seqs = _net(), _sequences(2)
+    batch, _ = paired_episodes(net, seqs, samples=2, env_kwargs=ENV,
+                               generator=torch.Generator().manual_seed(0))
+    batch.set("advantage", torch.zeros_like(batch["advantage"]))
+    self_critical_loss(net, batch, episodes=4).backward()
+    assert all(p.grad is not None and not p.grad.any() for p in net.policy_parameters())

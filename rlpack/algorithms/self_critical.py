@@ -109,7 +109,11 @@ def self_critical_loss(net: PackingNet, batch: TensorDictBase, episodes: int) ->
         net: the policy network (gradients flow into its policy trunk and head).
         batch: :func:`paired_episodes` output.
         episodes: the number of sampled episodes in ``batch`` (the mean is per episode).
+
+    Decisions of episodes that scored exactly their greedy return (often a third of
+    them) are left out of the forward and backward passes: their term is zero.
     """
+    batch = batch[batch.get("advantage") != 0]  # the rest add exactly 0 to loss and gradient
     logits = masked_logits(net.policy_logits(*(batch.get(k) for k in observation_keys(net))),
                            batch.get("action_mask"))
     log_p = logits.log_softmax(-1).gather(-1, batch.get("action").long()[:, None]).squeeze(-1)

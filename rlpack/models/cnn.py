@@ -225,6 +225,7 @@ class PackingNet(nn.Module):
         self.value_head: nn.Linear | None = nn.Linear(width if pooled else width * W * L, 1)
         self.value_bin: tuple[int, int, int] | None = None  # set when a bound head was dropped
         self.compute_dtype: torch.dtype | None = None  # set_precision; not saved with the weights
+        self.channels_last = False  # set_precision: the conv layout of weights and inputs
 
     # ------------------------------------------------------------- bin size
     def at_bin_size(self, bin_size: Sequence[int]) -> "PackingNet":
@@ -252,24 +253,34 @@ class PackingNet(nn.Module):
             state = {k: v for k, v in state.items() if not k.startswith("value_head.")}
         moved.load_state_dict(state)
         device = next(self.parameters()).device
-        return moved.to(device).train(self.training).set_precision(self.compute_dtype)
+        return moved.to(device).train(self.training).set_precision(self.compute_dtype,
+                                                                   self.channels_last)
 
     # ------------------------------------------------------------- precision
-    def set_precision(self, dtype: torch.dtype | None) -> "PackingNet":
+    def set_precision(self, dtype: torch.dtype | None,
+                      channels_last: bool | None = None) -> "PackingNet":
         """Run the forward passes under ``torch.autocast(dtype)`` (None: plain float32).
 
-        With a dtype, the conv weights move to the channels-last layout too (oneDNN's
-        fast path on CPUs with AMX / AVX-512 BF16; see :mod:`rlpack.models.precision`).
         Parameters keep their dtype (float32: the optimiser's master copy), and so do outputs.
         A runtime setting: checkpoints hold the weights only.
+
+        Args:
+            dtype: the autocast dtype, or None.
+            channels_last: move the conv weights and inputs to the channels-last layout
+                (default: with a dtype, and on a CPU in float32 too). It is oneDNN's fast
+                layout: with bfloat16 on CPUs with AMX / AVX-512 BF16 (see
+                :mod:`rlpack.models.precision`), and in float32 on an AVX2-only CPU
+                (1.4x for forward + backward, 1.6x forward, 64x6 net, batch 150-1500).
 
         Examples:
             >>> net = PackingNet(EnvShape((4, 4, 4)), "tiny").set_precision(torch.bfloat16)
             >>> net.policy_logits(torch.zeros(2, 4, 4), torch.ones(2, 1, 3)).dtype
             torch.float32
         """
-        self.compute_dtype = dtype
-        fmt = torch.contiguous_format if dtype is None else torch.channels_last
+        if channels_last is None:
+            channels_last = dtype is not None or next(self.parameters()).device.type == "cpu"
+        self.compute_dtype, self.channels_last = dtype, channels_last
+        fmt = torch.channels_last if channels_last else torch.contiguous_format
         for conv in (m for m in self.modules() if isinstance(m, nn.Conv2d)):
             for p in conv.parameters():
                 if p.dim() == 4:
@@ -312,7 +323,7 @@ class PackingNet(nn.Module):
         x = observation_planes(height_map, buffer, lookahead if n else None, height=H, dtype=dtype)
         batch = x.shape[:-3]
         x = x.reshape(-1, *x.shape[-3:])
-        if self.compute_dtype is not None:
+        if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         return x, batch
 
