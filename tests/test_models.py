@@ -214,6 +214,7 @@ def test_checkpoint_round_trip(tmp_path):
     assert not list(path.parent.glob(".*tmp"))  # no temporary file left behind
     loaded = load_network(path)
     assert loaded.config == net.config and loaded.shape == net.shape and not loaded.training
+    net.set_precision(None)  # the loaded net's layout (channels-last on a CPU): bitwise equal
     for a, b in zip(net(*_obs(td, net)), loaded(*_obs(td, loaded))):
         assert torch.equal(a, b)
     data = load_checkpoint(path)

@@ -90,3 +90,13 @@ def test_alphabpp_config_sets_the_precision():
         assert make_network(make_env(cfg, num_envs=1), cfg).compute_dtype is want
     with pytest.raises(ValueError, match="precision"):
         AlphaBPPConfig(**base, precision="half")
+
+
+def test_a_loaded_network_takes_the_fast_float32_layout(tmp_path):
+    from rlpack.models import load_network, save_checkpoint
+    net = _net()
+    path = save_checkpoint(tmp_path / "net.pt", net)
+    loaded = load_network(path)
+    assert loaded.channels_last and loaded.compute_dtype is None
+    hm, buf = _inputs()
+    assert torch.allclose(loaded(hm, buf)[0], net(hm, buf)[0], atol=1e-5)

@@ -175,7 +175,8 @@ def check_network_fits(shape: EnvShape, env: Any, path: str | os.PathLike | None
 
 def load_network(path: str | os.PathLike, device: str | torch.device = "cpu",
                  weights_only: bool = True, bin_size: Sequence[int] | None = None) -> PackingNet:
-    """The network stored in a checkpoint, in eval mode on ``device``.
+    """The network stored in a checkpoint, in eval mode on ``device``, float32, in the
+    device's fast conv layout (channels-last on a CPU: :meth:`PackingNet.set_precision`).
 
     Args:
         path: a file written by :func:`save_checkpoint`.
@@ -197,4 +198,4 @@ def load_network(path: str | os.PathLike, device: str | torch.device = "cpu",
         raise CheckpointError(f"{str(path)!r}: {err}") from err
     if bin_size is not None and tuple(int(s) for s in bin_size) != net.shape.bin_size:
         net = net.at_bin_size(bin_size)
-    return net
+    return net.set_precision(None)
