@@ -73,7 +73,8 @@ def test_float32_on_a_cpu_takes_the_channels_last_layout_and_computes_the_same()
     assert torch.allclose(l_cl, l_ref, atol=1e-5) and torch.allclose(v_cl, v_ref, atol=1e-5)
     (l_cl.logsumexp(-1).sum() + v_cl.sum()).backward()
     (l_ref.logsumexp(-1).sum() + v_ref.sum()).backward()
-    assert all(torch.allclose(a.grad, b.grad, atol=1e-5) for a, b in zip(cl.parameters(), ref.parameters()))
+    assert all(torch.allclose(a.grad, b.grad, atol=1e-5)
+               for a, b in zip(cl.parameters(), ref.parameters()))
     assert not _net().set_precision(None, channels_last=False).channels_last
 
 
