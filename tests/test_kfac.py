@@ -254,3 +254,28 @@ def test_pause_statistics_records_nothing():
     assert not opt._pending_a and not opt._pending_g
     model(torch.randn(5, 3)).sum().backward()
     assert model in opt._pending_a and model in opt._pending_g
+
+
+def test_channels_last_net_takes_the_same_step():
+    """K-FAC reshapes conv weights, gradients and patches: the layout must not change the step."""
+    torch.manual_seed(5)
+    ref = PackingNet(EnvShape((4, 4, 4), buffer_size=2, rotations=1), "tiny").double()
+    fast = copy.deepcopy(ref).set_precision(None, channels_last=True)
+    assert fast.policy_trunk[0].weight.is_contiguous(memory_format=torch.channels_last)
+    hm, buf = torch.randint(0, 4, (16, 4, 4)), torch.randint(1, 4, (16, 2, 3))
+    target = torch.randn(16, ref.shape.num_actions, dtype=DT).softmax(-1)
+    for net in (ref, fast):
+        opt = KFAC(net, lr=0.05, momentum=0.9, fisher_only=True)
+        for step in range(2):
+            torch.manual_seed(10 + step)
+            logits, value = net(hm, buf)
+            with opt.fisher_backward():
+                sampled = torch.distributions.Categorical(logits=logits.detach()).sample()
+                (-torch.distributions.Categorical(logits=logits).log_prob(sampled).mean()
+                 ).backward(retain_graph=True)
+            opt.zero_grad()
+            ((-(target * logits.log_softmax(-1)).sum(-1)).mean() + value.pow(2).mean()).backward()
+            opt.step()
+    for (name, p), q in zip(ref.named_parameters(), fast.parameters()):
+        assert torch.allclose(p, q, rtol=1e-9, atol=1e-12), name
+    assert fast.policy_trunk[0].weight.is_contiguous(memory_format=torch.channels_last)

@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from rlpack.algorithms import common
 from rlpack.algorithms.alphabpp import AlphaBPPConfig, make_network
 from rlpack.algorithms.common import make_env
 from rlpack.models import EnvShape, PackingNet, bf16_is_fast, precision, resolve_precision
@@ -101,3 +102,11 @@ def test_a_loaded_network_takes_the_fast_float32_layout(tmp_path):
     assert loaded.channels_last and loaded.compute_dtype is None
     hm, buf = _inputs()
     assert torch.allclose(loaded(hm, buf)[0], net(hm, buf)[0], atol=1e-5)
+
+
+def test_model_free_networks_take_the_cpu_layout():
+    cfg = common.ModelFreeConfig(bin_size=(4, 4, 4), size_range=(1, 2), net_width=8, net_depth=2)
+    net = common.make_network(make_env(cfg), cfg)
+    assert net.compute_dtype is None and net.channels_last
+    assert all(p.is_contiguous(memory_format=torch.channels_last)
+               for p in net.policy_trunk.parameters() if p.dim() == 4)

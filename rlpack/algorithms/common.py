@@ -187,6 +187,10 @@ def make_eval_set(cfg: ModelFreeConfig) -> Dataset:
 def make_network(env: PackingEnv, cfg: ModelFreeConfig) -> PackingNet:
     """The actor-critic network: ``net_width`` x ``net_depth`` convs, unbounded value.
 
+    Float32, in the conv layout :meth:`~rlpack.models.PackingNet.set_precision` picks for
+    the device (channels-last on a CPU: oneDNN's faster kernels; K-FAC's steps do not
+    depend on the layout, ``tests/test_kfac.py``).
+
     Examples:
         >>> cfg = ModelFreeConfig(bin_size=(4, 4, 4), size_range=(1, 2), net_width=8, net_depth=2)
         >>> make_network(make_env(cfg), cfg).config
@@ -194,7 +198,7 @@ def make_network(env: PackingEnv, cfg: ModelFreeConfig) -> PackingNet:
     """
     config = NetConfig(width=cfg.net_width, depth=cfg.net_depth, shared_trunk=cfg.shared_trunk,
                        value_tanh=False)
-    return PackingNet(EnvShape.from_env(env), config).to(cfg.device)
+    return PackingNet(EnvShape.from_env(env), config).to(cfg.device).set_precision(None)
 
 
 def total_loss(losses: TensorDictBase) -> Tensor:

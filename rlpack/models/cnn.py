@@ -225,7 +225,7 @@ class PackingNet(nn.Module):
         self.value_head: nn.Linear | None = nn.Linear(width if pooled else width * W * L, 1)
         self.value_bin: tuple[int, int, int] | None = None  # set when a bound head was dropped
         self.compute_dtype: torch.dtype | None = None  # set_precision; not saved with the weights
-        self.channels_last = False  # set_precision: the conv layout of weights and inputs
+        self.channels_last = False  # set_precision: the conv weights' layout
 
     # ------------------------------------------------------------- bin size
     def at_bin_size(self, bin_size: Sequence[int]) -> "PackingNet":
@@ -266,8 +266,8 @@ class PackingNet(nn.Module):
 
         Args:
             dtype: the autocast dtype, or None.
-            channels_last: move the conv weights and inputs to the channels-last layout
-                (default: with a dtype, and on a CPU in float32 too). It is oneDNN's fast
+            channels_last: move the conv weights to the channels-last layout; their inputs
+                and outputs follow (default: with a dtype, and on a CPU in float32 too). It is oneDNN's fast
                 layout: with bfloat16 on CPUs with AMX / AVX-512 BF16 (see
                 :mod:`rlpack.models.precision`), and in float32 on an AVX2-only CPU
                 (1.4x for forward + backward, 1.6x forward, 64x6 net, batch 150-1500).
@@ -322,10 +322,9 @@ class PackingNet(nn.Module):
         dtype = self.policy_head.weight.dtype
         x = observation_planes(height_map, buffer, lookahead if n else None, height=H, dtype=dtype)
         batch = x.shape[:-3]
-        x = x.reshape(-1, *x.shape[-3:])
-        if self.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
-        return x, batch
+        # no explicit layout change: a conv whose weight is channels-last takes its input and
+        # returns its output in that layout (and an explicit one would break under vmap)
+        return x.reshape(-1, *x.shape[-3:]), batch
 
     def _logits(self, features: Tensor, batch: torch.Size) -> Tensor:
         return self.policy_head(features).flatten(1).reshape(*batch, self.shape.num_actions)
