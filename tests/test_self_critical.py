@@ -134,7 +134,7 @@ def test_fit_policy_lr_decay_and_rl_config_errors():
     with pytest.raises(ValueError, match="lr_decay"):
         fit_policy(_net(), None, epochs=1, lr_decay=0.0)
     for field, value in [("rl_sequences", 0), ("rl_samples", 0), ("rl_lr", 0.0),
-                         ("rl_iterations", -1), ("pretrain_lr_decay", 1.5)]:
+                         ("rl_iterations", -1), ("pretrain_lr_decay", 1.5), ("rl_average", 1.0)]:
         with pytest.raises(ValueError, match=field):
             AlphaBPPConfig(**{**TINY, field: value})
     assert math.isclose(AlphaBPPConfig().rl_lr, 2e-5)
@@ -163,3 +163,36 @@ def test_a_batch_of_zero_advantages_still_gives_a_zero_gradient_for_the_optimise
     batch.set("advantage", torch.zeros_like(batch["advantage"]))
     self_critical_loss(net, batch, episodes=4).backward()
     assert all(p.grad is not None and not p.grad.any() for p in net.policy_parameters())
+
+
+def _policy_weights(net):
+    return [p.detach().clone() for p in net.policy_parameters()]
+
+
+def test_rl_average_is_a_moving_average_that_changes_no_update_and_ends_in_the_network():
+    live = AlphaBPP(AlphaBPPConfig(**{**TINY, "rl_iterations": 3}))
+    avg = AlphaBPP(AlphaBPPConfig(**{**TINY, "rl_iterations": 3, "rl_average": 0.5}))
+    assert avg.scored_network() is not avg.net
+    seen = []
+    for i in range(2):
+        live.iteration(i), avg.iteration(i)
+        seen.append(_policy_weights(avg.net))
+        assert all(torch.equal(a, b) for a, b in zip(_policy_weights(live.net), seen[-1]))
+    # EMA at decay 0.5: its first update copies, the second halves the way
+    expect = [0.5 * a + 0.5 * b for a, b in zip(*seen)]
+    assert all(torch.allclose(a, b) for a, b in zip(_policy_weights(avg.scored_network()), expect))
+    scores = avg.evaluate()
+    assert {"utilization", "live_utilization"} <= set(scores)
+    # a checkpoint keeps the average; one without it starts the average at the loaded weights
+    again = AlphaBPP(avg.cfg)
+    again.load_state_dict(avg.state_dict())
+    assert all(torch.equal(a, b) for a, b in zip(_policy_weights(again.scored_network()), expect))
+    plain = AlphaBPP(avg.cfg)
+    plain.load_state_dict(live.state_dict())
+    assert all(torch.equal(a, b) for a, b in zip(_policy_weights(plain.scored_network()), seen[-1]))
+    # the stage's last update hands the average to the network (a search stage starts from it)
+    avg.iteration(2)
+    assert avg.rl_average is None and avg.scored_network() is avg.net
+    assert not any(torch.equal(a, b) for a, b in zip(_policy_weights(avg.net), _policy_weights(live.net)))
+    for a in (live, avg, again, plain):
+        a.close()

@@ -75,6 +75,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 
@@ -166,6 +167,11 @@ class AlphaBPPConfig(CommonConfig):
     rl_sequences: int = 32  # training sequences per update, each played greedily once and
     rl_samples: int = 4  # ... this many times sampling the policy
     rl_lr: float = 2e-5  # Adam, policy parameters only
+    # > 0: also keep an exponential moving average of the weights over the RL updates (this
+    # decay an update; 0.99 spans about the last 100). While the stage runs, the held-out
+    # evaluation scores it (and the live weights, as eval/live_*) and network files hold it;
+    # when the stage ends the network takes its weights. It never changes an update.
+    rl_average: float = 0.0
     init_network: str = ""  # a network.pt whose weights start the run (an earlier run's; of any bin size)
 
     def __post_init__(self) -> None:
@@ -203,6 +209,7 @@ class AlphaBPPConfig(CommonConfig):
             ("rl_sequences", ">= 1", self.rl_sequences >= 1),
             ("rl_samples", ">= 1", self.rl_samples >= 1),
             ("rl_lr", "> 0", self.rl_lr > 0),
+            ("rl_average", "in [0, 1)", 0 <= self.rl_average < 1),
         ]
         bad = [f"{name} {need} (got {getattr(self, name)!r})" for name, need, ok in checks if not ok]
         if self.pretrain_teacher and self.pretrain_teacher not in HEURISTICS:
@@ -317,8 +324,15 @@ class AlphaBPP(NetworkAlgorithm):
         self.rl_done = 0
         self.rl_optimizer = torch.optim.Adam(self.net.policy_parameters(), lr=cfg.rl_lr)
         self.rl_generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed + RL_SEED_OFFSET)
+        self.rl_average = self._make_average()
 
     # ------------------------------------------------------------------ building
+    def _make_average(self) -> AveragedModel | None:
+        """The RL stage's moving average of the weights (a copy of the network now), or None."""
+        if not self.cfg.rl_average or self.rl_done >= self.cfg.rl_iterations:
+            return None
+        return AveragedModel(self.net, multi_avg_fn=get_ema_multi_avg_fn(self.cfg.rl_average))
+
     def _load_init_network(self, path: str) -> None:
         """Start from the weights in ``path``; a network of another bin size moves to this
         one (:meth:`PackingNet.at_bin_size`). A linear value head cannot move: this
@@ -418,6 +432,7 @@ class AlphaBPP(NetworkAlgorithm):
         if cfg.collector != "local":
             self.collector.update_policy_weights_()
         self.pretrained = self._checkpoint_due = True
+        self.rl_average = self._make_average()  # from the fitted weights
         return metrics
 
     def rl_iteration(self) -> dict[str, float]:
@@ -435,6 +450,11 @@ class AlphaBPP(NetworkAlgorithm):
         loss.backward()
         self.rl_optimizer.step()
         self.rl_done += 1
+        if self.rl_average is not None:
+            self.rl_average.update_parameters(self.net)
+            if self.rl_done == cfg.rl_iterations:  # the stage's result is its average
+                self.net.load_state_dict(self.rl_average.module.state_dict())
+                self.rl_average = None
         self.frames_done += int(metrics["rl/steps"])
         if self.rl_done == cfg.rl_iterations and cfg.collector != "local":
             self.collector.update_policy_weights_()
@@ -485,6 +505,17 @@ class AlphaBPP(NetworkAlgorithm):
         return metrics
 
     # ------------------------------------------------------------------ Algorithm API
+    def scored_network(self) -> PackingNet:
+        """The RL stage's moving average while it runs (``rl_average``), else the network."""
+        return self.net if self.rl_average is None else self.rl_average.module
+
+    def evaluate(self) -> dict[str, float]:
+        """:meth:`scored_network` on the held-out set, and the live weights beside an average."""
+        scores = self._evaluate(self.scored_network())
+        if self.rl_average is not None:
+            scores.update({f"live_{k}": v for k, v in self._evaluate(self.net).items()})
+        return scores
+
     def checkpoint_due(self) -> bool:
         """True once, right after the warm start: a crash then never redoes it."""
         due, self._checkpoint_due = self._checkpoint_due, False
@@ -504,7 +535,8 @@ class AlphaBPP(NetworkAlgorithm):
                          "samples_written": self.samples_written},
             "pretrained": self.pretrained,
             "rl": {"done": self.rl_done, "optimizer": self.rl_optimizer.state_dict(),
-                   "generator": self.rl_generator.get_state()},
+                   "generator": self.rl_generator.get_state(),
+                   "average": None if self.rl_average is None else self.rl_average.state_dict()},
             "workers": self.cfg.workers,
         }
         if self.cfg.collector == "ray":
@@ -532,6 +564,11 @@ class AlphaBPP(NetworkAlgorithm):
             self.rl_done = int(state["rl"]["done"])
             self.rl_optimizer.load_state_dict(state["rl"]["optimizer"])
             self.rl_generator.set_state(state["rl"]["generator"])
+        # an average the checkpoint lacks (the run had it off) starts from the loaded weights
+        self.rl_average = self._make_average()
+        average = state.get("rl", {}).get("average")
+        if self.rl_average is not None and average is not None:
+            self.rl_average.load_state_dict(average)
         if self.cfg.collector == "ray":  # the workers continue their episodes: keep their steps
             self.assembler.load_state_dict(state["assembler"])
             self.collector.load_state_dict(state["ray_workers"])

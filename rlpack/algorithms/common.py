@@ -270,9 +270,16 @@ class NetworkAlgorithm(Algorithm):
     ``self.eval_set``, ``self.frames_done`` and ``self.updates``.
     """
 
+    def scored_network(self) -> PackingNet:
+        """The network that :meth:`evaluate` scores and :meth:`export_network` writes."""
+        return self.net
+
     def evaluate(self) -> dict[str, float]:
         """Greedy network policy (no search, non-oracle) on the held-out set."""
-        result = evaluate(NetworkPolicy(self.net, mode="greedy"), self.eval_set,
+        return self._evaluate(self.scored_network())
+
+    def _evaluate(self, net: PackingNet) -> dict[str, float]:
+        result = evaluate(NetworkPolicy(net, mode="greedy"), self.eval_set,
                           bin_size=self.cfg.bin_size, buffer_size=self.cfg.buffer_size,
                           rotations=self.cfg.rotations, rules=self.cfg.rules,
                           lookahead=self.cfg.lookahead, device=self.cfg.device)
@@ -282,7 +289,7 @@ class NetworkAlgorithm(Algorithm):
 
     def export_network(self, path: pathlib.Path) -> None:
         """Write the network (:func:`rlpack.models.save_checkpoint`; ``load_network`` reads it)."""
-        save_checkpoint(path, self.net, algorithm=self.name, frames=self.frames_done,
+        save_checkpoint(path, self.scored_network(), algorithm=self.name, frames=self.frames_done,
                         updates=self.updates, config=_plain(dataclasses.asdict(self.cfg)))
 
     @property

@@ -51,6 +51,7 @@ from .logging import RunLogger, csv_sizes, truncate_csv
 MAY_CHANGE_ON_RESUME = frozenset({
     "iterations", "resume", "progress", "wandb", "run_dir", "checkpoint_every", "eval_every",
     "device", "threads", "workers", "ray_address",
+    "rl_average",  # alphabpp: which weights are scored and exported; no update changes
 })
 _TEMP_FILE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")  # rlpack.atomic's temporary files
 
