@@ -267,8 +267,8 @@ class PackingNet(nn.Module):
         Args:
             dtype: the autocast dtype, or None.
             channels_last: move the conv weights to the channels-last layout; their inputs
-                and outputs follow (default: with a dtype, and on a CPU in float32 too). It is oneDNN's fast
-                layout: with bfloat16 on CPUs with AMX / AVX-512 BF16 (see
+                and outputs follow (default: with a dtype, and on a CPU in float32 too). It
+                is oneDNN's fast layout: with bfloat16 on CPUs with AMX / AVX-512 BF16 (see
                 :mod:`rlpack.models.precision`), and in float32 on an AVX2-only CPU
                 (1.4x for forward + backward, 1.6x forward, 64x6 net, batch 150-1500).
 
