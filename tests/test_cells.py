@@ -186,3 +186,36 @@ def test_a_cells_own_halving_setting_overrides_the_tables_and_names_its_row():
     assert "(m=4, q_scale 300)" in label
     with pytest.raises(ValueError, match="root_selection is one of"):
         search_setting("gumbel", "rs_k0_b1")
+
+
+def test_adopting_a_candidate_keeps_the_replaced_network_and_repoints_its_start(tmp_path):
+    import runpy
+
+    from rlpack.models import EnvShape, PackingNet, load_checkpoint, save_checkpoint
+
+    adopt = runpy.run_path(str(ROOT / "recipes" / "adopt_network.py"), run_name="recipe")["adopt"]
+    cell, networks = CELLS["cut1_k1_b1"], tmp_path / "networks"
+    committed = networks / "cut1_k1_b1.pt"
+    shape = EnvShape((4, 4, 4), buffer_size=1, rotations=1)
+    torch.manual_seed(0)
+    save_checkpoint(committed, PackingNet(shape, "tiny"), config={"run_dir": "runs/a"})
+    old = committed.read_bytes()
+    wrong = save_checkpoint(tmp_path / "b3.pt", PackingNet(EnvShape((4, 4, 4), buffer_size=3), "tiny"))
+    with pytest.raises(ValueError, match="buffer_size=3"):
+        adopt(cell, wrong, networks)
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        adopt(cell, tmp_path / "missing.pt", networks)
+    assert committed.read_bytes() == old and not (networks / "history").exists()
+    new_net = PackingNet(shape, "tiny")
+    candidate = save_checkpoint(networks / "candidates" / "cut1_k1_b1.pt", new_net,
+                                config={"init_network": str(committed), "run_dir": "runs/b"})
+    history = adopt(cell, candidate, networks)
+    assert history == networks / "history" / "cut1_k1_b1_v1.pt" and history.read_bytes() == old
+    assert not candidate.exists()  # an adopted candidate leaves the candidates folder
+    adopted = load_checkpoint(committed)
+    assert adopted["config"] == {"init_network": str(history), "run_dir": "runs/b"}
+    assert all(torch.equal(load_network(committed).state_dict()[k], v)
+               for k, v in new_net.state_dict().items())
+    other = save_checkpoint(tmp_path / "c.pt", PackingNet(shape, "tiny"), config={"init_network": "x.pt"})
+    assert adopt(cell, other, networks).name == "cut1_k1_b1_v2.pt" and other.exists()
+    assert load_checkpoint(committed)["config"]["init_network"] == "x.pt"  # another start stays

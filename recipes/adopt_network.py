@@ -1,0 +1,100 @@
+"""Replace a cell's committed network with a confirmed candidate; keep the one it replaces.
+
+A candidate (a continued run's ``network_best.pt``, or a file under
+``docs/results/networks/candidates/``) replaces ``docs/results/networks/CELL.pt`` only
+after it beat that network on a fresh generated set (never a test file; the rule in
+``docs/training.md``). This script does the bookkeeping so that every later score still
+pairs the network against the one it started from:
+
+1. the committed ``CELL.pt`` moves to ``docs/results/networks/history/CELL_vN.pt``
+   (``N`` the next free number);
+2. the candidate is written as ``CELL.pt``; when its config's ``init_network`` names
+   ``CELL.pt`` (it was continued from the committed file), it is re-pointed to the
+   history file, which holds those weights now;
+3. a candidate under ``docs/results/networks/candidates/`` is removed (it is adopted).
+
+It refuses a candidate that does not load, or that is for another buffer size or
+rotation count than the cell. The network and its search rows are then stale: re-score
+them with the commands it prints::
+
+    python recipes/adopt_network.py cut1_k1_b1 docs/results/networks/candidates/cut1_k1_b1.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import shutil
+
+from rlpack.algorithms.cells import CELLS, NETWORK_DIR, Cell
+from rlpack.atomic import torch_save
+from rlpack.models import load_checkpoint, load_network
+
+# ---------------------------------------------------------------- config
+HISTORY_DIR = NETWORK_DIR / "history"
+CANDIDATE_DIR = NETWORK_DIR / "candidates"
+
+
+def next_history_path(cell: Cell, history: pathlib.Path = HISTORY_DIR) -> pathlib.Path:
+    """``history/CELL_vN.pt`` with the first ``N >= 1`` not taken."""
+    n = 1
+    while (history / f"{cell.name}_v{n}.pt").exists():
+        n += 1
+    return history / f"{cell.name}_v{n}.pt"
+
+
+def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWORK_DIR) -> pathlib.Path:
+    """Move ``cell``'s committed network to the history folder and put ``candidate`` in
+    its place (see the module docstring). Returns the history file.
+
+    Raises:
+        FileNotFoundError: no candidate, or no committed network to replace.
+        ValueError: the candidate is the committed file, or its network does not fit
+            the cell (buffer size, rotations).
+    """
+    committed = network_dir / cell.network_path.name
+    if not candidate.is_file():
+        raise FileNotFoundError(f"candidate {str(candidate)!r} does not exist")
+    if not committed.is_file():
+        raise FileNotFoundError(f"{cell.name} has no committed network at {str(committed)!r}")
+    if candidate.resolve() == committed.resolve():
+        raise ValueError(f"{str(candidate)!r} is already {cell.name}'s committed network")
+    shape = load_network(candidate).shape
+    if (shape.buffer_size, shape.rotations) != (cell.buffer_size, cell.rotations):
+        raise ValueError(f"candidate {str(candidate)!r} is for buffer_size={shape.buffer_size}, "
+                         f"rotations={shape.rotations}; {cell.name} has buffer_size="
+                         f"{cell.buffer_size}, rotations={cell.rotations}")
+    data = load_checkpoint(candidate)
+    history = next_history_path(cell, network_dir / HISTORY_DIR.name)
+    history.parent.mkdir(parents=True, exist_ok=True)
+    config = data.get("config") or {}
+    start = config.get("init_network")
+    if start and pathlib.Path(start).resolve() == committed.resolve():
+        # the start's weights move to the history file: keep naming them
+        config["init_network"] = str(history)
+    shutil.copy2(committed, history)  # copy, then replace: a crash loses neither file
+    torch_save(data, committed)
+    if candidate.resolve().parent == (network_dir / CANDIDATE_DIR.name).resolve():
+        candidate.unlink()
+    return history
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("cell", choices=list(CELLS))
+    p.add_argument("candidate", type=pathlib.Path, help="the network file to commit in its place")
+    args = p.parse_args(argv)
+    try:
+        history = adopt(CELLS[args.cell], args.candidate)
+    except (FileNotFoundError, ValueError) as err:
+        p.error(str(err))
+    print(f"{args.cell}: {history} holds the replaced network; {CELLS[args.cell].network_path} "
+          f"is {args.candidate}. Re-score the network and its search rows:\n"
+          f"  python recipes/cell_results.py --cells {args.cell} --simulations 100\n"
+          f"  python recipes/cell_results.py --cells {args.cell} --simulations 100 "
+          f"--root-selection halving\n"
+          f"  python recipes/results_table.py --render-only")
+
+
+if __name__ == "__main__":
+    main()
