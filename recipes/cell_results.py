@@ -86,6 +86,8 @@ HALVING_BY_CELL: dict[str, dict] = {
 SEARCHES = {"puct": ("search", "Non-oracle MCTS,"),
             "halving": ("search_halving", "Non-oracle MCTS with sequential halving")}
 ITEM_MODELS = {"training": "the data set's training frequencies", "uniform": "uniform types"}
+#: run-control fields that still decide which weights a run exports: kept in its command
+EXPORTED = frozenset({"rl_average"})
 ITEM_SEQUENCES = 1000  # generated training sequences (seed 0) the "training" item model counts
 
 
@@ -116,7 +118,9 @@ def _cell_stats(result) -> dict:
 def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path) -> dict:
     """Stages, frames (from the network file's own config), the command that made it and,
     when its run dir (``runs / NAME``, NAME from the config's ``run_dir``) holds the
-    run's logs, its minutes, RL updates, supervised agreement and held-out curve."""
+    run's logs, its minutes, RL updates, supervised agreement and held-out curve, counted
+    up to the network's own frames (a ``network_best.pt`` snapshot of a run that went on
+    is not credited with the updates after it)."""
     network = load_checkpoint(network_path)
     cfg = network.get("config", {})
     summary = {"frames": network.get("frames"), "search_updates": network.get("updates"),
@@ -127,14 +131,19 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
     run_dir = runs / pathlib.Path(cfg.get("run_dir") or cell.name).name
     if not _has(run_dir, "time/iteration_s"):
         return summary
-    _, secs = read_metric(run_dir, "time/iteration_s")
-    summary["minutes"] = round(sum(secs) / 60, 1)
-    if _has(run_dir, "rl/iterations"):
-        summary["rl_updates"] = int(read_metric(run_dir, "rl/iterations")[1][-1])
-    if _has(run_dir, "pretrain/accuracy"):
-        summary["pretrain_accuracy"] = read_metric(run_dir, "pretrain/accuracy")[1][-1]
+    frames = summary["frames"]
+
+    def upto(metric: str) -> list[tuple[int, float]]:  # the points the network had seen
+        return [(step, value) for step, value in zip(*read_metric(run_dir, metric))
+                if frames is None or step <= frames]
+
+    summary["minutes"] = round(sum(v for _, v in upto("time/iteration_s")) / 60, 1)
+    for key, metric, kind in (("rl_updates", "rl/iterations", int),
+                              ("pretrain_accuracy", "pretrain/accuracy", float)):
+        if _has(run_dir, metric) and upto(metric):
+            summary[key] = kind(upto(metric)[-1][1])
     if _has(run_dir, "eval/utilization"):
-        summary["held_out_curve"] = [list(p) for p in zip(*read_metric(run_dir, "eval/utilization"))]
+        summary["held_out_curve"] = [list(p) for p in upto("eval/utilization")]
     return summary
 
 
@@ -143,7 +152,7 @@ def _command(cell: Cell, cfg: dict) -> str:
     base = {**dataclasses.asdict(AlphaBPPConfig()), **cell_config(cell.name)}
     flags = []
     for key, value in cfg.items():
-        if key in MAY_CHANGE_ON_RESUME or key not in base or base[key] == value or (
+        if key in MAY_CHANGE_ON_RESUME - EXPORTED or key not in base or base[key] == value or (
                 isinstance(value, list) and tuple(value) == tuple(base[key])):
             continue
         flag = "--" + key.replace("_", "-")

@@ -122,6 +122,28 @@ def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the
     assert recipe["_command"](CELLS["cut1_k0_b1"], cfg) == (
         "python recipes/train.py --algo alphabpp --config recipes/configs/cells/cut1_k0_b1.yaml "
         "--pretrain-teacher '' --lr 0.0002 --rl-iterations 0 --init-network a.pt --run-dir runs/x")
+    # run control stays out of the command, except what decides the exported weights
+    cfg.update(eval_every=7, rl_average=0.99)
+    assert recipe["_command"](CELLS["cut1_k0_b1"], cfg).endswith(
+        "--init-network a.pt --rl-average 0.99 --run-dir runs/x")
+
+
+def test_cell_results_counts_a_snapshots_training_up_to_its_own_frames(tmp_path):
+    """A network_best.pt taken at 200 frames of a run that went on to 300 is credited
+    with the minutes, updates and held-out points up to 200 only."""
+    from rlpack.models import EnvShape, PackingNet, save_checkpoint
+
+    scalars = tmp_path / "runs" / "x" / "csv" / "x" / "scalars"
+    for metric, rows in (("time/iteration_s", [(100, 60), (200, 60), (300, 60)]),
+                         ("rl/iterations", [(100, 1), (200, 2), (300, 3)]),
+                         ("eval/utilization", [(200, 0.7), (300, 0.71)])):
+        (scalars / metric).parent.mkdir(parents=True, exist_ok=True)
+        (scalars / f"{metric}.csv").write_text("".join(f"{a},{b}\n" for a, b in rows))
+    net = save_checkpoint(tmp_path / "n.pt", PackingNet(EnvShape((4, 4, 4)), "tiny"), frames=200,
+                          config={**cell_config("cut1_k0_b1"), "run_dir": "runs/x"})
+    summary = _cell_results()["training_summary"](CELLS["cut1_k0_b1"], net, tmp_path / "runs")
+    assert (summary["minutes"], summary["rl_updates"], summary["held_out_curve"]) == (
+        2.0, 2, [[200, 0.7]])
 
 
 def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
