@@ -256,7 +256,7 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
     env = cell_env(cell)
     net = {"checkpoint": str(network_path)}
     training = training_summary(cell, network_path, runs)
-    digest = _file_digest(network_path)
+    digest = file_digest(network_path)
     previous = _study().get("cells", {}).get(cell.name, {})
     if previous.get("network_sha256") == digest and "minutes" not in training:
         training = previous["training"]  # same network, its run's logs are gone: keep them
@@ -301,10 +301,10 @@ def _study() -> dict:
 
 
 def _file_digest_or(path: pathlib.Path) -> str | None:
-    return _file_digest(path) if path.is_file() else None
+    return file_digest(path) if path.is_file() else None
 
 
-def _file_digest(path: pathlib.Path) -> str:
+def file_digest(path: pathlib.Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 

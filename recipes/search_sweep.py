@@ -27,7 +27,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
 
-from cell_results import CELLS, cell_env, item_model, search_kwargs  # noqa: E402
+from cell_results import CELLS, cell_env, file_digest, item_model, search_kwargs  # noqa: E402
 
 from rlpack.atomic import write_json  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
@@ -93,17 +93,19 @@ def main(argv: list[str] | None = None) -> None:
             record(args.out, {"cell": cell.name, "setting": setting, "simulations": args.simulations,
                               "sequences": f"{args.num} generated {cell.data}, seed {args.seed}",
                               "network": str(cell.network_path),
+                              "network_sha256": file_digest(cell.network_path),
                               "network_alone": alone.summary()["mean"]["utilization"],
                               "search": search.summary()["mean"]["utilization"],
                               "search_minus_network": d, "minutes": round(minutes, 1)})
 
 
 def record(path: pathlib.Path, row: dict) -> None:
-    """Merge ``row`` into the results file (the same cell, setting, budget and sequences replace)."""
+    """Merge ``row`` into the results file (the same cell, setting, budget, sequences and
+    network file replace; a network committed later at the same path gets rows of its own)."""
     doc = json.loads(path.read_text()) if path.exists() else {
         "description": "recipes/search_sweep.py: search settings on held-out generated sequences, "
                        "paired against the cell's network alone", "rows": []}
-    key = ("cell", "setting", "simulations", "sequences", "network")
+    key = ("cell", "setting", "simulations", "sequences", "network", "network_sha256")
     doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
     write_json(path, doc)
 

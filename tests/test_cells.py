@@ -165,6 +165,10 @@ def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
         {}, {"prior_temperature": 2}, {"root_selection": "halving", "considered_actions": 2}]
     ns["main"]([*common, "--set", ""])
     assert len(json.loads(out_file.read_text())["rows"]) == 3
+    # a row of the network committed at that path before (another digest) is kept
+    ns["record"](out_file, {**rows[0], "network_sha256": "an earlier network"})
+    ns["main"]([*common, "--set", ""])
+    assert len(json.loads(out_file.read_text())["rows"]) == 4
     assert ns["HELD_OUT_SEED"] not in (0, 1000003)  # neither training's seeds nor held-out's
     with pytest.raises(ValueError, match="KEY=VALUE"):
         ns["parse_setting"]("q_scale")
