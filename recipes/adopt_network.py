@@ -24,10 +24,9 @@ from __future__ import annotations
 
 import argparse
 import pathlib
-import shutil
 
 from rlpack.algorithms.cells import CELLS, NETWORK_DIR, Cell
-from rlpack.atomic import torch_save
+from rlpack.atomic import atomic_open, torch_save
 from rlpack.models import load_checkpoint, load_network
 
 # ---------------------------------------------------------------- config
@@ -66,14 +65,14 @@ def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWO
                          f"{cell.buffer_size}, rotations={cell.rotations}")
     data = load_checkpoint(candidate)
     history = next_history_path(cell, network_dir / HISTORY_DIR.name)
-    history.parent.mkdir(parents=True, exist_ok=True)
     config = data.get("config") or {}
     start = config.get("init_network")
     if start and pathlib.Path(start).resolve() == committed.resolve():
         # the start's weights move to the history file: keep naming them
         config["init_network"] = str(history)
-    shutil.copy2(committed, history)  # copy, then replace: a crash loses neither file
-    torch_save(data, committed)
+    with atomic_open(history, "wb") as f:  # the same bytes, so its digest still names it
+        f.write(committed.read_bytes())
+    torch_save(data, committed)  # only now, atomically: a crash loses neither file
     if candidate.resolve().parent == (network_dir / CANDIDATE_DIR.name).resolve():
         candidate.unlink()
     return history
