@@ -24,10 +24,17 @@ from __future__ import annotations
 
 import argparse
 import pathlib
+import sys
 
-from rlpack.algorithms.cells import CELLS, NETWORK_DIR, Cell
-from rlpack.atomic import atomic_open, torch_save
-from rlpack.models import load_checkpoint, load_network
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
+
+from cell_results import cell_env  # noqa: E402
+
+from rlpack.algorithms.cells import CELLS, NETWORK_DIR, Cell  # noqa: E402
+from rlpack.atomic import atomic_open, torch_save  # noqa: E402
+from rlpack.envs import PackingEnv  # noqa: E402
+from rlpack.models import load_checkpoint, network_from_payload  # noqa: E402
+from rlpack.models.checkpoint import check_network_fits  # noqa: E402
 
 # ---------------------------------------------------------------- config
 HISTORY_DIR = NETWORK_DIR / "history"
@@ -49,7 +56,7 @@ def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWO
     Raises:
         FileNotFoundError: no candidate, or no committed network to replace.
         ValueError: the candidate is the committed file, or its network does not fit
-            the cell (buffer size, rotations).
+            the cell (buffer size, rotations; ``check_network_fits``).
     """
     committed = network_dir / cell.network_path.name
     if not candidate.is_file():
@@ -58,12 +65,9 @@ def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWO
         raise FileNotFoundError(f"{cell.name} has no committed network at {str(committed)!r}")
     if candidate.resolve() == committed.resolve():
         raise ValueError(f"{str(candidate)!r} is already {cell.name}'s committed network")
-    shape = load_network(candidate).shape
-    if (shape.buffer_size, shape.rotations) != (cell.buffer_size, cell.rotations):
-        raise ValueError(f"candidate {str(candidate)!r} is for buffer_size={shape.buffer_size}, "
-                         f"rotations={shape.rotations}; {cell.name} has buffer_size="
-                         f"{cell.buffer_size}, rotations={cell.rotations}")
     data = load_checkpoint(candidate)
+    check_network_fits(network_from_payload(data["network"]).shape, PackingEnv(**cell_env(cell)),
+                       candidate)
     history = next_history_path(cell, network_dir / HISTORY_DIR.name)
     config = data.get("config") or {}
     start = config.get("init_network")

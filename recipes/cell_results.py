@@ -140,8 +140,9 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
     summary["minutes"] = round(sum(v for _, v in upto("time/iteration_s")) / 60, 1)
     for key, metric, kind in (("rl_updates", "rl/iterations", int),
                               ("pretrain_accuracy", "pretrain/accuracy", float)):
-        if _has(run_dir, metric) and upto(metric):
-            summary[key] = kind(upto(metric)[-1][1])
+        points = upto(metric) if _has(run_dir, metric) else []
+        if points:
+            summary[key] = kind(points[-1][1])
     if _has(run_dir, "eval/utilization"):
         summary["held_out_curve"] = [list(p) for p in upto("eval/utilization")]
     return summary

@@ -80,6 +80,7 @@ def main(argv: list[str] | None = None) -> None:
     alone = evaluate("network", data, policy_kwargs={"checkpoint": str(cell.network_path)}, **env)
     print(f"{cell.name} network alone: {100 * alone.summary()['mean']['utilization']:.1f}%", flush=True)
     items = item_model(cell, "training")
+    digest = file_digest(cell.network_path)
     for text, setting in settings:
         start = time.perf_counter()
         search = evaluate("mcts", data, policy_kwargs=search_kwargs(
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
             record(args.out, {"cell": cell.name, "setting": setting, "simulations": args.simulations,
                               "sequences": f"{args.num} generated {cell.data}, seed {args.seed}",
                               "network": str(cell.network_path),
-                              "network_sha256": file_digest(cell.network_path),
+                              "network_sha256": digest,
                               "network_alone": alone.summary()["mean"]["utilization"],
                               "search": search.summary()["mean"]["utilization"],
                               "search_minus_network": d, "minutes": round(minutes, 1)})
