@@ -11,7 +11,9 @@ each paired against the ``best`` heuristic on the same sequences; with
 ``--simulations N`` (0 = skip) the non-oracle MCTS with the network as prior and
 greedy network rollouts also plays 1..100, paired against the network alone; its unseen
 items are drawn from the cell's generator's item frequencies (``--item-model training``,
-1000 generated training sequences: what the robot may know of its supply) or uniformly.
+1000 generated training sequences: what the robot may know of its supply), as the tails
+of those sequences from the volume seen (``--item-model tails``; a row of its own) or
+uniformly.
 ``--root-selection halving`` runs the same search with sequential halving at the root
 (:data:`HALVING`, the setting chosen with ``recipes/search_sweep.py`` on generated
 sequences, or a cell's own choice in :data:`HALVING_BY_CELL`) in its own row, beside the
@@ -53,7 +55,7 @@ from rlpack.data import make_sequences
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads, versions
 from rlpack.models import load_checkpoint
 from rlpack.models.precision import resolve_precision
-from rlpack.planners.items import ItemModel
+from rlpack.planners.items import ItemModel, SequenceTails
 from rlpack.training import read_metric
 from rlpack.training.loop import MAY_CHANGE_ON_RESUME  # run control, not what is learnt
 
@@ -85,10 +87,12 @@ HALVING_BY_CELL: dict[str, dict] = {
 #: root selection -> (study key, row label prefix)
 SEARCHES = {"puct": ("search", "Non-oracle MCTS,"),
             "halving": ("search_halving", "Non-oracle MCTS with sequential halving")}
-ITEM_MODELS = {"training": "the data set's training frequencies", "uniform": "uniform types"}
+#: item model -> the words of its row labels; each (root selection, item model) has its own row
+ITEM_MODELS = {"training": "the data set's training frequencies", "uniform": "uniform types",
+               "tails": "the tails of the data set's training sequences"}
 #: run-control fields that still decide which weights a run exports: kept in its command
 EXPORTED = frozenset({"rl_average"})
-ITEM_SEQUENCES = 1000  # generated training sequences (seed 0) the "training" item model counts
+ITEM_SEQUENCES = 1000  # generated training sequences (seed 0) the item models are made of
 
 
 def search_setting(root_selection: str, cell: str) -> dict:
@@ -106,6 +110,25 @@ def search_setting(root_selection: str, cell: str) -> dict:
     if root_selection != "halving":
         raise ValueError(f"root_selection is one of {list(SEARCHES)}, got {root_selection!r}")
     return {**HALVING, **HALVING_BY_CELL.get(cell, {})}
+
+
+def search_kinds() -> list[tuple[str, str, str]]:
+    """Every search row kind: (study key, label prefix, label suffix). The tables' item
+    model ("training") keeps the root selection's own key; others add theirs.
+
+    Examples:
+        >>> search_kinds()[0][0], search_kinds()[1][0]
+        ('search', 'search_uniform')
+    """
+    return [(key if items == "training" else f"{key}_{items}", prefix,
+             f"unseen items drawn from {words} (rlpack)")
+            for key, prefix in SEARCHES.values() for items, words in ITEM_MODELS.items()]
+
+
+def search_key(root_selection: str, items: str) -> str:
+    """The study key of a search of ``root_selection`` drawing unseen items from ``items``."""
+    key = SEARCHES[root_selection][0]
+    return key if items == "training" else f"{key}_{items}"
 
 
 def _cell_stats(result) -> dict:
@@ -193,13 +216,14 @@ def network_label(summary: dict) -> str:
     return label.format(stages=stages_label(summary))
 
 
-def _drop_cell(rows: list[dict], prefix: str, cell: Cell, committed_only: bool = False) -> list[dict]:
-    """``rows`` without ``cell``'s entry in rows whose method starts with ``prefix``
-    (a relabelled cell moves to its new row); rows left empty go. ``committed_only``
-    keeps the entries of other network files (made with ``--network``)."""
+def _drop_cell(rows: list[dict], prefix: str, cell: Cell, committed_only: bool = False,
+               suffix: str = "") -> list[dict]:
+    """``rows`` without ``cell``'s entry in rows whose method starts with ``prefix`` and
+    ends with ``suffix`` (a relabelled cell moves to its new row); rows left empty go.
+    ``committed_only`` keeps the entries of other network files (made with ``--network``)."""
     for row in rows:
-        if row["method"].startswith(prefix) and (row["rotations"], row["buffer_size"]) == (
-                cell.rotations, cell.buffer_size):
+        if row["method"].startswith(prefix) and row["method"].endswith(suffix) and (
+                row["rotations"], row["buffer_size"]) == (cell.rotations, cell.buffer_size):
             if committed_only and "--network" in row.get("commands", {}).get(cell.data, ""):
                 continue
             row["cells"].pop(cell.data, None)
@@ -222,13 +246,18 @@ def _merge_row(rows: list[dict], method: str, cell: Cell, stats: dict, command: 
 
 
 def item_model(cell: Cell, kind: str) -> ItemModel | None:
-    """What the non-oracle search draws unseen items from: the item frequencies of the
-    cell's generator (its training distribution, never the test files), or the
-    planner's default, uniform over the size range (None)."""
+    """What the non-oracle search draws unseen items from (a key of :data:`ITEM_MODELS`):
+    the item frequencies of the cell's generator (its training distribution, never the
+    test files), the tails of its sequences from the volume seen (:class:`SequenceTails`),
+    or the planner's default, uniform over the size range (None)."""
+    if kind not in ITEM_MODELS:
+        raise ValueError(f"item model is one of {list(ITEM_MODELS)}, got {kind!r}")
     if kind == "uniform":
         return None
-    return ItemModel.empirical(make_sequences(cell.data, ITEM_SEQUENCES, seed=0),
-                               name=f"{cell.data} training frequencies")
+    sequences = make_sequences(cell.data, ITEM_SEQUENCES, seed=0)
+    if kind == "tails":
+        return SequenceTails(sequences, name=f"{cell.data} training sequences")
+    return ItemModel.empirical(sequences, name=f"{cell.data} training frequencies")
 
 
 def cell_env(cell: Cell) -> dict:
@@ -286,7 +315,7 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
             test_alone, test_data = alone, data
         print(line, flush=True)
     if simulations:
-        key, setting = SEARCHES[root_selection][0], search_setting(root_selection, cell.name)
+        key, setting = search_key(root_selection, items), search_setting(root_selection, cell.name)
         search = evaluate("mcts", test_data, policy_kwargs=search_kwargs(
             cell, network_path, simulations, item_model(cell, items), **setting), **env)
         out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
@@ -313,7 +342,7 @@ def record(out: dict, command: str) -> None:
     """Merge one cell's figures into the rows and study files (under a lock, so several
     processes may score cells side by side)."""
     cell = CELLS[out["cell"]]
-    fresh = [k for k, _ in SEARCHES.values() if k in out]  # searched by this run
+    fresh = [k for k, _, _ in search_kinds() if k in out]  # searched by this run
     with open(ROWS.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
@@ -322,13 +351,13 @@ def record(out: dict, command: str) -> None:
         study = _study()
         key = cell.name if out["committed"] else f"{cell.name} ({out['network']})"
         previous = study["cells"].get(key, {})
-        for search_key, prefix in SEARCHES.values():
-            if search_key in out:
+        for kind, prefix, suffix in search_kinds():
+            if kind in out:
                 continue
-            if previous.get("network_sha256") == out["network_sha256"] and search_key in previous:
-                out[search_key] = previous[search_key]  # same network: its search figures stand
+            if previous.get("network_sha256") == out["network_sha256"] and kind in previous:
+                out[kind] = previous[kind]  # same network: its search figures stand
             elif out["committed"]:  # another network: its old search row no longer describes it
-                rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell)
+                rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell, suffix=suffix)
         study["cells"][key] = out
         label = network_label(out["training"])
         # the committed network has one row per cell; another file (--network) one per label
@@ -337,11 +366,11 @@ def record(out: dict, command: str) -> None:
             rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell, out["committed"])
         _merge_row(rows_file["rows"], label, cell,
                    {**out["test"]["network"], "paired": out["test"]["network_minus_best"]}, command)
-        for search_key, prefix in SEARCHES.values():
-            if search_key not in fresh:  # a search row kept from before keeps its command
+        for kind, prefix, suffix in search_kinds():
+            if kind not in fresh:  # a search row kept from before keeps its command
                 continue
-            search = out[search_key]
-            rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell)
+            search = out[kind]
+            rows_file["rows"] = _drop_cell(rows_file["rows"], prefix, cell, suffix=suffix)
             _merge_row(rows_file["rows"], search_label(search), cell,
                        {**search["result"], "paired": search["search_minus_network"]}, command)
         study["versions"] = versions()
@@ -366,7 +395,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--runs", type=pathlib.Path, default=pathlib.Path("runs"),
                    help="where the cells' run dirs are (training summaries)")
     p.add_argument("--item-model", choices=list(ITEM_MODELS), default="training",
-                   help="the search's unseen items: the generator's training frequencies or uniform")
+                   help="the search's unseen items: the generator's training frequencies, the "
+                        "tails of its training sequences, or uniform")
     p.add_argument("--root-selection", choices=list(SEARCHES), default="puct",
                    help="the search's root: PUCT (the paper's) or sequential halving (search_setting)")
     p.add_argument("--network", type=pathlib.Path, default=None,

@@ -104,6 +104,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                       help="let the search see the true future items (labelled oracle in results)")
     mcts.add_argument("--item-data", default=None,
                       help="training sequence file for the hidden-item model (default: uniform)")
+    mcts.add_argument("--item-tails", action="store_true",
+                      help="continue the --item-data sequences from the volume seen, instead of "
+                           "drawing items i.i.d. by their frequencies")
     look = p.add_argument_group("looking at packings")
     look.add_argument("--physics", action="store_true",
                       help="MuJoCo check of every packing (needs the physics extra)")
@@ -128,7 +131,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.checkpoint is not None:
         args.policy_kwargs["checkpoint"] = args.checkpoint
     planner = {"simulations": args.simulations, "rollout_policy": args.rollout_policy,
-               "item_data": args.item_data, "oracle": True if args.oracle else None}
+               "item_data": args.item_data, "oracle": True if args.oracle else None,
+               "item_tails": True if args.item_tails else None}
     planner = {k: v for k, v in planner.items() if v is not None}
     if planner and args.policy != "mcts":
         p.error(f"{', '.join('--' + k.replace('_', '-') for k in planner)} only apply to --policy mcts")

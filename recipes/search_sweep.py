@@ -10,7 +10,8 @@ setting's :class:`~rlpack.planners.MCTS` arguments on top::
         --set "" --set prior_temperature=3 \\
         --set root_selection=halving,considered_actions=4,q_scale=100
 
-(``""`` is the tables' own search). It prints, per setting, the search's utilisation and
+(``""`` is the tables' own search; ``item_model=tails`` draws the unseen items from
+another model of :data:`cell_results.ITEM_MODELS` than the tables' training frequencies). It prints, per setting, the search's utilisation and
 its paired difference against the network (mean ± standard error, wins / ties / losses)
 and the minutes it took, and merges each into ``--out`` (default
 ``docs/studies/search_sweep.json``, keyed by cell, setting, simulations, sequences, seed).
@@ -79,12 +80,13 @@ def main(argv: list[str] | None = None) -> None:
     data = load_dataset(cell.data, 1, args.num, seed=args.seed)
     alone = evaluate("network", data, policy_kwargs={"checkpoint": str(cell.network_path)}, **env)
     print(f"{cell.name} network alone: {100 * alone.summary()['mean']['utilization']:.1f}%", flush=True)
-    items = item_model(cell, "training")
     digest = file_digest(cell.network_path)
     for text, setting in settings:
         start = time.perf_counter()
+        items = item_model(cell, setting.get("item_model", "training"))
+        mcts = {k: v for k, v in setting.items() if k != "item_model"}
         search = evaluate("mcts", data, policy_kwargs=search_kwargs(
-            cell, cell.network_path, args.simulations, items, **setting), **env)
+            cell, cell.network_path, args.simulations, items, **mcts), **env)
         d = paired_difference(search, alone)
         minutes = (time.perf_counter() - start) / 60
         print(f"{cell.name} [{text or 'tables'}]: {100 * search.summary()['mean']['utilization']:.1f}%, "

@@ -175,8 +175,8 @@ def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
 
 
 def test_cell_results_keeps_a_puct_and_a_halving_search_row_per_cell(tmp_path):
-    """A halving search adds its own row; the PUCT row of the same network, and its command,
-    stay; a new network drops both search rows."""
+    """A halving search (or another item model) adds its own row; the PUCT row of the same
+    network, and its command, stay; a new network drops every search row."""
     import json
 
     recipe = _cell_results()
@@ -189,12 +189,15 @@ def test_cell_results_keeps_a_puct_and_a_halving_search_row_per_cell(tmp_path):
             "training": {"pretrain_teacher": "best", "rl_stage": True}, "test": part, "further": part}
     record({**base, "search": {**search, "setting": {}}}, "cmd-puct")
     record({**base, "search_halving": {**search, "setting": recipe["HALVING"]}}, "cmd-halving")
+    # another item model is a row of its own too: the tables' PUCT row stays
+    record({**base, "search_tails": {**search, "item_model": "tails", "setting": {}}}, "cmd-tails")
     rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
-    searches = {("halving" if "halving" in r["method"] else "puct"): r["commands"]["cut2"]
+    searches = {("halving" if "halving" in r["method"] else "tails" if "tails" in r["method"]
+                 else "puct"): r["commands"]["cut2"]
                 for r in rows if r["method"].startswith("Non-oracle MCTS")}
-    assert searches == {"puct": "cmd-puct", "halving": "cmd-halving"}
+    assert searches == {"puct": "cmd-puct", "halving": "cmd-halving", "tails": "cmd-tails"}
     study = json.loads((tmp_path / "study.json").read_text())["cells"]["cut2_k0_b1"]
-    assert {"search", "search_halving"} <= set(study)
+    assert {"search", "search_halving", "search_tails"} <= set(study)
     record({**base, "network_sha256": "bb"}, "cmd-new-network")
     rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
     assert not [r for r in rows if r["method"].startswith("Non-oracle MCTS")]

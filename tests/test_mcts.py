@@ -13,7 +13,8 @@ import torch
 
 from rlpack.envs import PackingEnv
 from rlpack.planners import MCTS, ItemModel, make_mcts
-from rlpack.planners.items import hidden_count, simulated_sequence, visible_sequence
+from rlpack.planners.items import (SequenceTails, hidden_count, seen_volume, simulated_sequence,
+                                   visible_sequence)
 from rlpack.planners.tree import (backward, empty_tree, expand, puct_scores, reset_tree, root_action,
                                   root_policy, select_action)
 
@@ -126,6 +127,38 @@ def test_item_models():
     assert hidden_count((10, 10, 10), torch.tensor([0]), m, extra=3) == 1000 // 8 + 3
 
 
+def test_sequence_tails_continue_a_training_sequence_from_the_volume_seen():
+    a = torch.tensor([[2, 2, 2], [3, 3, 3], [2, 2, 3], [0, 0, 0]])  # volumes 8, 27, 12
+    b = torch.tensor([[3, 3, 3], [2, 2, 2]])  # volumes 27, 8
+    tails = SequenceTails([a, b], name="train")
+    assert tails.name == "tails:train" and tails.types.tolist() == [[2, 2, 2], [2, 2, 3], [3, 3, 3]]
+    assert tails.probs.tolist() == pytest.approx([0.4, 0.2, 0.4])  # the i.i.d. fallback
+    assert tails.bank.tolist() == [[0, 2, 1], [2, 0, -1]] and tails.prefix.tolist() == [
+        [0, 8, 35, 47], [0, 27, 35, 35]]
+    seen = torch.tensor([0, 8, 30, 47, 40])
+    draws = tails.sample_hidden((5, 200, 3), seen, generator=torch.Generator().manual_seed(0))
+    assert draws.dtype == torch.int16 and draws.shape == (5, 200, 3)
+    found = [{tuple(tails.sizes(d).prod(-1).tolist()) for d in tree} for tree in draws]
+    assert found[0] == {(8, 27, 12), (27, 8, 0)}  # from the start of either sequence
+    assert found[1] == {(27, 12, 0), (27, 8, 0)}  # a: after its first item; b: 0 is nearer than 27
+    assert found[2] == {(12, 0, 0), (8, 0, 0)}  # a: 35 is nearest; b: 27
+    assert found[3] == {(0, 0, 0)}  # both ended: a at 47, b at 35
+    assert found[4] == {(12, 0, 0), (0, 0, 0)}  # a: 35 is nearer than 47; b ended
+    with pytest.raises(ValueError, match="no items"):
+        SequenceTails([torch.zeros(2, 3, dtype=torch.long)])
+
+
+def test_seen_volume_counts_packed_buffered_and_lookahead_items():
+    seqs = torch.tensor([[[3, 3, 2], [2, 2, 2], [3, 2, 2], [2, 3, 3], [2, 2, 2]]])
+    env = PackingEnv(batch_size=1, bin_size=(6, 6, 6), buffer_size=2, lookahead=1,
+                     sequences=seqs, size_range=(2, 3))
+    td = env.reset()
+    assert seen_volume(td).tolist() == [18 + 8 + 12]  # buffer: items 0, 1; lookahead: item 2
+    td = env.step(td.set("action", td["action_mask"].long().argmax(-1)))["next"]
+    assert td["packed_volume"].tolist() in ([18], [8])
+    assert seen_volume(td).tolist() == [18 + 8 + 12 + 18]  # item 3 entered the lookahead
+
+
 def test_simulated_sequence_visible_then_drawn():
     cursor = torch.tensor([2, 0])
     look = torch.tensor([[[4, 4, 4]], [[5, 5, 5]]])
@@ -228,11 +261,14 @@ def _with_hidden(td, sequence):
     return out
 
 
-@pytest.mark.parametrize("backend", ["numba", "torch"])
-def test_non_oracle_never_reads_hidden_items(backend):
+@pytest.mark.parametrize("backend,items", [("numba", "uniform"), ("torch", "uniform"),
+                                           ("numba", "tails"), ("torch", "tails")])
+def test_non_oracle_never_reads_hidden_items(backend, items):
     """Outputs depend only on what the robot sees: a planted marker changes nothing."""
     seqs = torch.tensor([[[3, 3, 2], [2, 2, 2], [3, 2, 2]] + [[2, 3, 3]] * 17,
                          [[2, 2, 3], [3, 3, 3], [2, 3, 2]] + [[3, 3, 2]] * 17])
+    item_model = SequenceTails([torch.tensor([[2, 2, 3], [3, 3, 3], [2, 2, 2]] * 4)]) if (
+        items == "tails") else None
     env = PackingEnv(batch_size=2, bin_size=(6, 6, 6), buffer_size=1, lookahead=1,
                      sequences=seqs, size_range=(2, 3))
     td = env.reset()  # buffer = item 0, lookahead = item 1; items 2.. are hidden
@@ -240,7 +276,8 @@ def test_non_oracle_never_reads_hidden_items(backend):
     marked[:, 2:] = 1  # a marker size the item model never draws ([1, 1, 1])
     outs = []
     for sequence in (td["sequence"], marked):
-        planner = MCTS(env, simulations=8, oracle=False, backend=backend, seed=7)
+        planner = MCTS(env, simulations=8, oracle=False, backend=backend, seed=7,
+                       item_model=item_model)
         visible, hidden_from, draws = planner._streams(td, planner._root_state(td))
         for s in range(draws.shape[1]):
             stream = simulated_sequence(visible, hidden_from, draws[:, s], planner.item_model)
@@ -250,7 +287,7 @@ def test_non_oracle_never_reads_hidden_items(backend):
         assert torch.equal(outs[0][key], outs[1][key]), key
     # without any hidden key at all, it still runs (it cannot have read them)
     bare = td.exclude("sequence", "buffer_index", "sequence_id")
-    planner = MCTS(env, simulations=8, oracle=False, backend=backend, seed=7)
+    planner = MCTS(env, simulations=8, oracle=False, backend=backend, seed=7, item_model=item_model)
     assert torch.equal(planner(bare)["action"], outs[0]["action"])
     # an oracle does read them: the same planted change moves its baseline's return
     vals = [MCTS(env, simulations=8, oracle=True, backend=backend, seed=7)(
@@ -330,6 +367,10 @@ def test_item_data_file_gives_an_empirical_model(tmp_path):
     planner = make_mcts(env, simulations=2, item_data=path)
     assert planner.item_model.name == "empirical:train.json"
     assert planner.item_model.types.tolist() == [[2, 2, 2], [3, 3, 3]]
+    tails = make_mcts(env, simulations=2, item_data=path, item_tails=True).item_model
+    assert tails.name == "tails:train.json" and tails.bank.tolist() == [[0, 1]]
+    with pytest.raises(ValueError, match="item_data"):
+        make_mcts(env, simulations=2, item_tails=True)
 
 
 # ---------------------------------------------------------------------- odds and ends

@@ -20,17 +20,17 @@ from __future__ import annotations
 
 import os
 
-from .items import ItemModel
+from .items import ItemModel, SequenceTails
 from .mcts import MCTS
 from .tree import Tree, empty_tree
 
-__all__ = ["ItemModel", "MCTS", "Tree", "empty_tree", "make_mcts"]
+__all__ = ["ItemModel", "MCTS", "SequenceTails", "Tree", "empty_tree", "make_mcts"]
 
 
 def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-fit",
               oracle: bool = False, checkpoint: str | os.PathLike | None = None, seed: int = 0,
               leaf_eval: str = "rollout", item_data: str | os.PathLike | None = None,
-              **kwargs) -> MCTS:
+              item_tails: bool = False, **kwargs) -> MCTS:
     """Build an :class:`MCTS` planner for ``env``, optionally with a trained network.
 
     Args:
@@ -46,6 +46,8 @@ def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-f
         leaf_eval: ``"rollout"`` or ``"value"`` (needs a checkpoint).
         item_data: a *training* sequence file whose item frequencies become the hidden
             item model (default: uniform over the env's size range).
+        item_tails: continue ``item_data``'s sequences from the volume seen
+            (:class:`SequenceTails`) instead of drawing i.i.d. by their frequencies.
         **kwargs: other :class:`MCTS` arguments (``c_puct``, ``dirichlet_alpha``, ...).
 
     Raises:
@@ -68,11 +70,14 @@ def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-f
         rollout_policy = "prior"
     if leaf_eval == "value" and value_net is None:
         raise ValueError("leaf_eval='value' needs a checkpoint with a value network")
+    if item_tails and item_data is None:
+        raise ValueError("item_tails continues training sequences: name them with item_data")
     if item_data is not None and "item_model" not in kwargs:
         from rlpack.data import load_sequences
 
         seqs = load_sequences(item_data, bin_size=tuple(env.bin_size))
-        kwargs["item_model"] = ItemModel.empirical(seqs, name=os.path.basename(os.fspath(item_data)))
+        model = SequenceTails if item_tails else ItemModel.empirical
+        kwargs["item_model"] = model(seqs, name=os.path.basename(os.fspath(item_data)))
     return MCTS(env, simulations=simulations, rollout_policy=rollout_policy, prior_net=prior_net,
                 value_net=value_net if leaf_eval == "value" else None, leaf_eval=leaf_eval,
                 oracle=oracle, seed=seed, **kwargs)

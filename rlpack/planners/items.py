@@ -6,7 +6,10 @@ replaces those hidden items by draws from an :class:`ItemModel`, fresh for
 every simulation. The default is uniform over the item types of a size range
 (for ``(2, 5)``: the 64 types of ``{2..5}^3``, as the RS generator draws);
 :meth:`ItemModel.empirical` counts type frequencies in a *training* set the
-user names (never the sequences being evaluated).
+user names (never the sequences being evaluated). Both draw items i.i.d.;
+:class:`SequenceTails` continues a training sequence instead, from the volume the
+robot has seen, so a simulated future keeps the generator's order (CUT-1 sorts
+items by height in the bin) and its end (a CUT sequence fills the bin exactly).
 
 Draws are kept as type indices (``int16``), so a search of ``N`` trees and
 ``S`` simulations holds ``[N, S + 1, M]`` small integers, not item triples.
@@ -28,6 +31,7 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 from torch import Tensor
 
 
@@ -108,6 +112,15 @@ class ItemModel:
         idx = np.random.default_rng(seed).choice(K, size=count, p=self.probs.numpy())
         return torch.from_numpy(idx.astype(np.int16)).reshape(tuple(int(s) for s in shape))
 
+    def sample_hidden(self, shape: Sequence[int], seen_volume: Tensor,
+                      generator: torch.Generator | None = None) -> Tensor:
+        """Type indices ``[R, S, M]`` of the hidden items of ``S`` simulations of ``R`` trees.
+
+        ``seen_volume`` ``[R]`` is the volume of every item the robot has seen in each
+        tree's stream (packed, buffered and in the lookahead). I.i.d. models ignore it.
+        """
+        return self.sample(shape, generator=generator)
+
     def sizes(self, draws: Tensor) -> Tensor:
         """Item sizes of type indices: ``[...] -> [..., 3]`` int64 (index -1 -> zeros)."""
         draws = draws.long()
@@ -118,6 +131,69 @@ class ItemModel:
             types = self._types_on[draws.device]
         out = types[draws.clamp(min=0)]
         return torch.where((draws >= 0)[..., None], out, 0)
+
+
+class SequenceTails(ItemModel):
+    """Hidden items that continue a training sequence, not i.i.d. draws.
+
+    Each simulation picks one of ``sequences`` at random and takes its items from the
+    position where that sequence's cumulative volume is nearest to the volume the robot
+    has seen (:meth:`sample_hidden`); past the sequence's end there are no items
+    (index -1), as in a real stream. Only the volume seen is used, which the robot
+    knows, so the planner stays non-oracle. :meth:`sample` (i.i.d. by the sequences'
+    type frequencies, as :meth:`ItemModel.empirical`) serves callers without it.
+
+    Args:
+        sequences: training sequences ``[T_i, 3]`` (zero rows ignored), never the
+            sequences being evaluated.
+        name: a label for results tables.
+
+    Examples:
+        >>> tails = SequenceTails([torch.tensor([[2, 2, 2], [3, 3, 3], [2, 2, 2]])])
+        >>> draws = tails.sample_hidden((1, 2, 3), torch.tensor([8]))  # one item seen
+        >>> tails.sizes(draws[0, 0]).tolist()
+        [[3, 3, 3], [2, 2, 2], [0, 0, 0]]
+    """
+
+    def __init__(self, sequences: Sequence[Tensor] | Tensor, name: str = "training sequences"):
+        items = [torch.as_tensor(s, dtype=torch.long).reshape(-1, 3) for s in sequences]
+        items = [s[s.ne(0).any(-1)] for s in items]
+        items = [s for s in items if s.shape[0]]
+        base = ItemModel.empirical(items, name=name)
+        super().__init__(base.types, base.probs, name=f"tails:{name}")
+        T = max(s.shape[0] for s in items)
+        self.bank = torch.full((len(items), T), -1, dtype=torch.int16)  # type index per position
+        self.prefix = torch.zeros(len(items), T + 1, dtype=torch.long)  # volume before position
+        K = int(self.types.max()) + 1
+        codes = (self.types[:, 0] * K + self.types[:, 1]) * K + self.types[:, 2]  # sorted
+        for i, s in enumerate(items):
+            index = torch.searchsorted(codes, (s[:, 0] * K + s[:, 1]) * K + s[:, 2])
+            self.bank[i, :s.shape[0]] = index.to(torch.int16)
+            self.prefix[i, 1:s.shape[0] + 1] = s.prod(-1).cumsum(0)
+            self.prefix[i, s.shape[0] + 1:] = self.prefix[i, s.shape[0]]
+
+    def sample_hidden(self, shape: Sequence[int], seen_volume: Tensor,
+                      generator: torch.Generator | None = None) -> Tensor:
+        R, S, M = (int(v) for v in shape)
+        B, T = self.bank.shape
+        pick = torch.randint(0, B, (R, S), generator=generator)
+        prefix = self.prefix[pick]  # [R, S, T + 1]
+        seen = seen_volume.long().cpu().reshape(R, 1, 1).expand(R, S, 1).contiguous()
+        after = torch.searchsorted(prefix, seen).clamp(max=T)  # first prefix >= seen
+        before = (after - 1).clamp(min=0)
+        nearer_before = (seen - prefix.gather(-1, before)) < (prefix.gather(-1, after) - seen)
+        start = torch.where(nearer_before, before, after)  # [R, S, 1]
+        pos = start + torch.arange(M)  # [R, S, M]
+        draws = self.bank[pick].gather(-1, pos.clamp(max=T - 1))
+        return torch.where(pos < T, draws, torch.full_like(draws, -1))
+
+
+def seen_volume(root: TensorDictBase) -> Tensor:
+    """``[R]`` volume of every item the robot has seen: packed, buffered, in the lookahead."""
+    volume = root.get("packed_volume").long() + root.get("buffer").long().prod(-1).sum(-1)
+    if "lookahead" in root.keys():
+        volume = volume + root.get("lookahead").long().prod(-1).sum(-1)
+    return volume
 
 
 def hidden_count(bin_size: Sequence[int], packed_volume: Tensor, model: ItemModel, extra: int = 1) -> int:

@@ -70,7 +70,7 @@ from rlpack.envs.rules import rule_name
 
 from . import kernels
 from .halving import considered_mask, halving_action, halving_select, row_schedules
-from .items import ItemModel, hidden_count, simulated_sequence, visible_sequence
+from .items import ItemModel, hidden_count, seen_volume, simulated_sequence, visible_sequence
 from .rollout import EnvModel, LogitsPolicy, make_rollout_policy, masked_logits, rollout, value_scores
 from .tree import (Tree, backward, empty_tree, expand, reset_tree, root_action, root_policy,
                    select_action)
@@ -387,7 +387,8 @@ class MCTS(TensorDictModuleBase):
         visible = visible_sequence(root.get("lookahead") if self.lookahead else None, cursor, length)
         M = hidden_count(self.bin_size, root.get("packed_volume"), self.item_model,
                          extra=self.buffer_size)
-        draws = self.item_model.sample((R, self.simulations + 1, M), generator=self.generator)
+        draws = self.item_model.sample_hidden((R, self.simulations + 1, M), seen_volume(root),
+                                              generator=self.generator)
         self._stream_length = max(visible.shape[1], length + M)  # the same for every simulation
         return visible, hidden_from, draws.to(self.device)
 
