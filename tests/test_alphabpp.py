@@ -323,3 +323,26 @@ def test_play_network_acts_greedily_and_keeps_the_search_targets():
     algo.close()
     with pytest.raises(ValueError, match="play"):
         tiny(play="oracle")
+
+
+def test_halving_search_with_a_one_hot_target_labels_its_own_move():
+    """The search loop with the tables' search (halving at the root, non-oracle, unseen
+    items continuing training sequences) and the sharp target: mcts_policy is one-hot on
+    the search's move, at the states the greedy network reaches."""
+    algo = AlphaBPP(tiny(play="network", simulations=8, oracle=False, search_baseline="step",
+                         item_model="tails", root_selection="halving", considered_actions=2,
+                         policy_target="action"))
+    assert algo.policy.mcts.root_selection == "halving" and algo.policy.target == "action"
+    assert algo.policy.mcts.item_model.name == "tails:cut1 training sequences"
+    td = algo.env.reset()
+    out = algo.policy(td.clone())
+    target = out["mcts_policy"]
+    assert torch.equal(target.sum(-1), torch.ones(td.shape[0]))
+    assert torch.equal(target.max(-1).values, torch.ones(td.shape[0]))  # one-hot
+    assert td["action_mask"].gather(-1, target.argmax(-1, keepdim=True)).all()
+    algo.iteration(0)
+    algo.close()
+    for bad in (dict(policy_target="counts"), dict(root_selection="gumbel"),
+                dict(item_model="oracle"), dict(considered_actions=0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            tiny(**bad)

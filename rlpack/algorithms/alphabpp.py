@@ -85,7 +85,7 @@ from rlpack.envs import PackingEnv
 from rlpack.models import (PRECISIONS, EnvShape, NetConfig, PackingNet, load_network, observation_keys,
                            resolve_precision)
 from rlpack.objectives import AlphaBPPLoss
-from rlpack.planners import MCTS, ItemModel
+from rlpack.planners import MCTS, ItemModel, SequenceTails
 from rlpack.policies import HEURISTICS, make_policy
 from rlpack.training import CommonConfig
 from rlpack.training.config import collector_problems
@@ -100,6 +100,8 @@ from .self_critical import paired_episodes, self_critical_loss
 __all__ = ["AlphaBPP", "AlphaBPPConfig", "EpisodeAssembler", "NetworkModule", "SearchPolicy"]
 
 KEEP_CHOICES = ("all", "not_worse", "better")
+ITEM_MODELS = ("uniform", "training", "tails")
+POLICY_TARGETS = ("visits", "action")
 RL_SEED_OFFSET = 7919  # the RL stage's sequences and sampling: seed + this (training streams only;
 #                        with workers >= 2, worker 1's env stream starts from the same seed)
 DTYPES = {"float32": None, "bfloat16": torch.bfloat16, "float16": torch.float16}
@@ -127,11 +129,17 @@ class AlphaBPPConfig(CommonConfig):
     leaf_eval: str = "rollout"  # rollout (paper) | value (the paper's ablation)
     rollout_temperature: float = 1.0  # rollouts sample softmax(logits / T); 0 = greedy rollouts
     item_model: str = "uniform"  # non-oracle search's unseen items: uniform over size_range,
-    #                              or "training" (the frequencies of 1000 training sequences)
+    #                              "training" (the frequencies of 1000 training sequences) or
+    #                              "tails" (those sequences continued from the volume seen)
     c_puct: float = 0.3
     temperature: float = 0.0  # 0 = play the most visited action; > 0 samples visits^(1/T)
     dirichlet_alpha: float = 0.0  # root noise (0 = none)
     dirichlet_fraction: float = 0.25
+    root_selection: str = "puct"  # puct (paper) | halving: sequential halving at the root
+    considered_actions: int = 4  # halving: root actions of highest prior it compares
+    q_scale: float = 100.0  # halving: scores log p + q_scale * Q
+    policy_target: str = "visits"  # visits (paper: the root visit distribution) | action:
+    #                                one-hot on the search's move (a sharper target)
     search_dtype: str = "float32"  # network precision inside the search: float32 | bfloat16
     steps_per_iteration: int = 1  # env steps per env row per iteration
     play: str = "search"  # search (paper): act with the search's move | network: act with the
@@ -184,7 +192,11 @@ class AlphaBPPConfig(CommonConfig):
             ("play", "in ('search', 'network')", self.play in ("search", "network")),
             ("leaf_eval", "in ('rollout', 'value')", self.leaf_eval in ("rollout", "value")),
             ("rollout_temperature", ">= 0", self.rollout_temperature >= 0),
-            ("item_model", "in ('uniform', 'training')", self.item_model in ("uniform", "training")),
+            ("item_model", f"in {ITEM_MODELS}", self.item_model in ITEM_MODELS),
+            ("root_selection", "in ('puct', 'halving')", self.root_selection in ("puct", "halving")),
+            ("considered_actions", ">= 1", self.considered_actions >= 1),
+            ("q_scale", ">= 0", self.q_scale >= 0),
+            ("policy_target", f"in {POLICY_TARGETS}", self.policy_target in POLICY_TARGETS),
             ("search_dtype", f"in {tuple(DTYPES)}", self.search_dtype in DTYPES),
             ("precision", f"in {PRECISIONS}", self.precision in PRECISIONS),
             ("keep_episodes", f"in {KEEP_CHOICES}", self.keep_episodes in KEEP_CHOICES),
@@ -240,10 +252,14 @@ def make_network(env: PackingEnv, cfg: AlphaBPPConfig) -> PackingNet:
 def make_item_model(env: PackingEnv, cfg: AlphaBPPConfig) -> ItemModel | None:
     """The non-oracle search's model of unseen items: ``None`` (the planner's uniform
     default) or, with ``item_model="training"``, the item frequencies of the env's first
-    1000 training sequences."""
+    1000 training sequences (``"tails"``: those sequences continued from the volume seen,
+    :class:`~rlpack.planners.SequenceTails`)."""
     if cfg.item_model == "uniform" or cfg.oracle:
         return None
-    return ItemModel.empirical(env.source.get(torch.arange(1000)), name=f"{cfg.data} training frequencies")
+    sequences = env.source.get(torch.arange(1000))
+    if cfg.item_model == "tails":
+        return SequenceTails(sequences, name=f"{cfg.data} training sequences")
+    return ItemModel.empirical(sequences, name=f"{cfg.data} training frequencies")
 
 
 def make_search_policy(env: PackingEnv, net: PackingNet, cfg: AlphaBPPConfig,
@@ -257,8 +273,9 @@ def make_search_policy(env: PackingEnv, net: PackingNet, cfg: AlphaBPPConfig,
                 value_net=value, leaf_eval=cfg.leaf_eval, oracle=cfg.oracle, c_puct=cfg.c_puct,
                 temperature=cfg.temperature, dirichlet_alpha=cfg.dirichlet_alpha,
                 dirichlet_fraction=cfg.dirichlet_fraction, size_range=cfg.size_range,
-                backend="torch", seed=cfg.seed if seed is None else seed)
-    return SearchPolicy(mcts, cfg.search_baseline, cfg.play)
+                root_selection=cfg.root_selection, considered_actions=cfg.considered_actions,
+                q_scale=cfg.q_scale, backend="torch", seed=cfg.seed if seed is None else seed)
+    return SearchPolicy(mcts, cfg.search_baseline, cfg.play, cfg.policy_target)
 
 
 def _worker_env(cfg: AlphaBPPConfig, worker: int) -> PackingEnv:

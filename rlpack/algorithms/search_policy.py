@@ -84,11 +84,14 @@ class SearchPolicy(TensorDictModuleBase):
     With ``play="network"`` the written ``action`` is the baseline policy's (the greedy
     network's) instead of the search's, while ``mcts_policy`` stays the search's: the
     targets are then labelled at the states the network reaches (DAgger).
+    With ``target="action"`` ``mcts_policy`` is one-hot on the search's move instead of
+    the root visit distribution: a sharper target where the visits are flat.
 
     Args:
         mcts: the planner (built with the network as ``prior_net``).
         search_baseline: ``"episode"`` or ``"step"``.
         play: ``"search"`` (the paper) or ``"network"``.
+        target: ``"visits"`` (the paper) or ``"action"``.
 
     Examples:
         >>> from rlpack.envs import PackingEnv
@@ -102,15 +105,19 @@ class SearchPolicy(TensorDictModuleBase):
         (torch.Size([2, 16]), True)
     """
 
-    def __init__(self, mcts: MCTS, search_baseline: str = "episode", play: str = "search"):
+    def __init__(self, mcts: MCTS, search_baseline: str = "episode", play: str = "search",
+                 target: str = "visits"):
         super().__init__()
         if search_baseline not in ("episode", "step"):
             raise ValueError(f"search_baseline must be 'episode' or 'step', got {search_baseline!r}")
         if play not in ("search", "network"):
             raise ValueError(f"play must be 'search' or 'network', got {play!r}")
+        if target not in ("visits", "action"):
+            raise ValueError(f"target must be 'visits' or 'action', got {target!r}")
         self.mcts = mcts
         self.search_baseline = search_baseline
         self.play = play
+        self.target = target
         self.in_keys = list(dict.fromkeys(list(mcts.in_keys) + ["sequence", "buffer_index", "done"]))
         self.out_keys = ["action", "mcts_policy", "root_value", "episode_baseline"]
         self._extra = ("placed_item", "placed_size", "placed_position")
@@ -143,6 +150,10 @@ class SearchPolicy(TensorDictModuleBase):
         out = self.mcts(search_td)
         for key in ("action", "mcts_policy", "root_value"):
             tensordict.set(key, out.get(key))
+        if self.target == "action":
+            policy = out.get("mcts_policy")
+            tensordict.set("mcts_policy", torch.zeros_like(policy).scatter_(
+                -1, out.get("action").long().reshape(N, 1), 1.0))
         if self.play == "network":
             with torch.no_grad():
                 played = self.mcts.baseline_policy(tensordict.select(*self.mcts.baseline_policy.in_keys))
