@@ -130,6 +130,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--policy-kwargs must be a JSON object")
     if args.checkpoint is not None:
         args.policy_kwargs["checkpoint"] = args.checkpoint
+    if args.item_tails and args.item_data is None:
+        p.error("--item-tails continues the training sequences of --item-data FILE: name the file")
     planner = {"simulations": args.simulations, "rollout_policy": args.rollout_policy,
                "item_data": args.item_data, "oracle": True if args.oracle else None,
                "item_tails": True if args.item_tails else None}

@@ -300,6 +300,14 @@ def test_recipe_out_that_is_a_file_fails_before_any_work(tmp_path):
         main(_quick(tmp_path))
 
 
+def test_recipe_item_tails_needs_a_training_file_before_any_work(tmp_path, capsys):
+    main = recipe("evaluate.py")["main"]
+    with pytest.raises(SystemExit):
+        main(["--policy", "mcts", "--simulations", "2", "--item-tails", *_quick(tmp_path)])
+    assert "--item-tails continues the training sequences of --item-data" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_recipe_checks_the_against_policy_before_any_work(tmp_path):
     main = recipe("evaluate.py")["main"]
     with pytest.raises(SystemExit):  # no checkpoint at all for --against network
