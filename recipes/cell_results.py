@@ -120,9 +120,8 @@ def search_kinds() -> list[tuple[str, str, str]]:
         >>> search_kinds()[0][0], search_kinds()[1][0]
         ('search', 'search_uniform')
     """
-    return [(key if items == "training" else f"{key}_{items}", prefix,
-             f"unseen items drawn from {words} (rlpack)")
-            for key, prefix in SEARCHES.values() for items, words in ITEM_MODELS.items()]
+    return [(search_key(root, items), prefix, f"unseen items drawn from {words} (rlpack)")
+            for root, (_, prefix) in SEARCHES.items() for items, words in ITEM_MODELS.items()]
 
 
 def search_key(root_selection: str, items: str) -> str:

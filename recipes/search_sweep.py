@@ -11,10 +11,11 @@ setting's :class:`~rlpack.planners.MCTS` arguments on top::
         --set root_selection=halving,considered_actions=4,q_scale=100
 
 (``""`` is the tables' own search; ``item_model=tails`` draws the unseen items from
-another model of :data:`cell_results.ITEM_MODELS` than the tables' training frequencies). It prints, per setting, the search's utilisation and
-its paired difference against the network (mean ± standard error, wins / ties / losses)
-and the minutes it took, and merges each into ``--out`` (default
-``docs/studies/search_sweep.json``, keyed by cell, setting, simulations, sequences, seed).
+another model of ``cell_results.ITEM_MODELS`` than the tables' training frequencies).
+It prints, per setting, the search's utilisation and its paired difference against the
+network (mean ± standard error, wins / ties / losses) and the minutes it took, and
+merges each into ``--out`` (default ``docs/studies/search_sweep.json``, keyed by cell,
+setting, simulations, sequences, seed).
 """
 
 from __future__ import annotations
