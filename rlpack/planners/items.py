@@ -161,16 +161,14 @@ class SequenceTails(ItemModel):
         items = [s for s in items if s.shape[0]]
         base = ItemModel.empirical(items, name=name)
         super().__init__(base.types, base.probs, name=f"tails:{name}")
-        T = max(s.shape[0] for s in items)
-        self.bank = torch.full((len(items), T), -1, dtype=torch.int16)  # type index per position
-        self.prefix = torch.zeros(len(items), T + 1, dtype=torch.long)  # volume before position
+        padded = torch.nn.utils.rnn.pad_sequence(items, batch_first=True)  # [B, T, 3], 0 = ended
+        volume = padded.prod(-1)
+        # volume before each position; constant past a sequence's end
+        self.prefix = torch.cat([torch.zeros(len(items), 1, dtype=torch.long), volume.cumsum(-1)], -1)
         K = int(self.types.max()) + 1
-        codes = (self.types[:, 0] * K + self.types[:, 1]) * K + self.types[:, 2]  # sorted
-        for i, s in enumerate(items):
-            index = torch.searchsorted(codes, (s[:, 0] * K + s[:, 1]) * K + s[:, 2])
-            self.bank[i, :s.shape[0]] = index.to(torch.int16)
-            self.prefix[i, 1:s.shape[0] + 1] = s.prod(-1).cumsum(0)
-            self.prefix[i, s.shape[0] + 1:] = self.prefix[i, s.shape[0]]
+        codes = _type_code(self.types, K)  # ascending: torch.unique sorted the types
+        index = torch.searchsorted(codes, _type_code(padded, K).reshape(-1)).reshape(volume.shape)
+        self.bank = torch.where(volume > 0, index, -1).to(torch.int16)  # type index per position
 
     def sample_hidden(self, shape: Sequence[int], seen_volume: Tensor,
                       generator: torch.Generator | None = None) -> Tensor:
@@ -186,6 +184,11 @@ class SequenceTails(ItemModel):
         pos = start + torch.arange(M)  # [R, S, M]
         draws = self.bank[pick].gather(-1, pos.clamp(max=T - 1))
         return torch.where(pos < T, draws, torch.full_like(draws, -1))
+
+
+def _type_code(sizes: Tensor, base: int) -> Tensor:
+    """One integer per item size ``[..., 3] -> [...]``, ordered as the sizes lexicographically."""
+    return (sizes[..., 0] * base + sizes[..., 1]) * base + sizes[..., 2]
 
 
 def seen_volume(root: TensorDictBase) -> Tensor:
