@@ -61,6 +61,29 @@ def test_advantages_are_paired_per_sequence_and_cover_every_sampled_step():
     assert mean == pytest.approx(stats["rl/sampled_return"] - stats["rl/greedy_return"], abs=1e-5)
 
 
+def test_leave_one_out_baseline_scores_each_sample_against_the_others():
+    net, seqs = _net(), _sequences(3)
+    runs = {b: paired_episodes(net, seqs, samples=3, env_kwargs=ENV, baseline=b,
+                               generator=torch.Generator().manual_seed(1))[0]
+            for b in ("greedy", "samples")}
+    # the same seed plays the same episodes; only what they are scored against differs
+    assert torch.equal(runs["greedy"]["action"], runs["samples"]["action"])
+    episodes = torch.unique(runs["greedy"]["episode"])
+    first = {b: torch.stack([t["advantage"][t["episode"] == e][0] for e in episodes]).double()
+             for b, t in runs.items()}
+    # greedy: R_i - R_greedy; so R_i - mean of the other two = that minus their mean
+    vs_greedy = first["greedy"].view(3, 3)
+    others = (vs_greedy.sum(1, keepdim=True) - vs_greedy) / 2
+    assert torch.allclose(first["samples"].view(3, 3), vs_greedy - others, atol=1e-5)
+    assert torch.allclose(first["samples"].view(3, 3).sum(1), torch.zeros(3, dtype=torch.double),
+                          atol=1e-5)
+    with pytest.raises(ValueError, match="samples >= 2"):
+        paired_episodes(net, seqs, samples=1, env_kwargs=ENV, baseline="samples",
+                        generator=torch.Generator().manual_seed(1))
+    with pytest.raises(ValueError, match="rl_baseline"):
+        AlphaBPPConfig(**{**TINY, "rl_samples": 1, "rl_baseline": "samples"})
+
+
 def test_a_policy_without_choice_has_zero_advantage_and_zero_loss():
     net, seqs = _net(), _sequences(2)
     ramp = -1e4 * torch.arange(net.shape.num_actions, dtype=torch.float32)

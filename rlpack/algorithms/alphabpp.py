@@ -95,7 +95,7 @@ from .common import env_settings, make_env, make_eval_set, worker_env
 from .episodes import EpisodeAssembler, _RecentEpisodes
 from .imitation import fit_policy, teacher_steps
 from .search_policy import NetworkModule, SearchPolicy
-from .self_critical import paired_episodes, self_critical_loss
+from .self_critical import BASELINES, paired_episodes, self_critical_loss
 
 __all__ = ["AlphaBPP", "AlphaBPPConfig", "EpisodeAssembler", "NetworkModule", "SearchPolicy"]
 
@@ -175,6 +175,9 @@ class AlphaBPPConfig(CommonConfig):
     rl_sequences: int = 32  # training sequences per update, each played greedily once and
     rl_samples: int = 4  # ... this many times sampling the policy
     rl_lr: float = 2e-5  # Adam, policy parameters only
+    # what a sampled return is scored against: "greedy" (the sequence's greedy return, the
+    # seed paper's baseline) or "samples" (the mean of its other samples; rl_samples >= 2)
+    rl_baseline: str = "greedy"
     # > 0: also keep an exponential moving average of the weights over the RL updates (this
     # decay an update; 0.99 spans about the last 100). While the stage runs, the held-out
     # evaluation scores it (and the live weights, as eval/live_*) and network files hold it;
@@ -221,6 +224,8 @@ class AlphaBPPConfig(CommonConfig):
             ("rl_sequences", ">= 1", self.rl_sequences >= 1),
             ("rl_samples", ">= 1", self.rl_samples >= 1),
             ("rl_lr", "> 0", self.rl_lr > 0),
+            ("rl_baseline", f"in {BASELINES} ('samples': rl_samples >= 2)",
+             self.rl_baseline == "greedy" or (self.rl_baseline in BASELINES and self.rl_samples >= 2)),
             ("rl_average", "in [0, 1)", 0 <= self.rl_average < 1),
         ]
         bad = [f"{name} {need} (got {getattr(self, name)!r})" for name, need, ok in checks if not ok]
@@ -461,7 +466,8 @@ class AlphaBPP(NetworkAlgorithm):
         cfg = self.cfg
         t0 = time.perf_counter()
         batch, metrics = paired_episodes(self.net, self._rl_sequences(), cfg.rl_samples,
-                                         env_settings(cfg), self.rl_generator)
+                                         env_settings(cfg), self.rl_generator,
+                                         baseline=cfg.rl_baseline)
         loss = self_critical_loss(self.net, batch, cfg.rl_sequences * cfg.rl_samples)
         self.rl_optimizer.zero_grad(set_to_none=True)
         loss.backward()

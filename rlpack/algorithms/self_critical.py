@@ -46,12 +46,19 @@ from rlpack.data import pad_sequences
 from rlpack.envs import PackingEnv
 from rlpack.models import PackingNet, masked_logits, observation_keys
 
-__all__ = ["paired_episodes", "self_critical_loss"]
+__all__ = ["BASELINES", "paired_episodes", "self_critical_loss"]
+
+#: what a sampled episode's return is scored against: the greedy run on its sequence
+#: (the seed paper's baseline), or the mean of the other sampled runs on it (the
+#: leave-one-out baseline of Kool et al. 2019, "Buy 4 REINFORCE samples, get a
+#: baseline for free"; needs samples >= 2)
+BASELINES = ("greedy", "samples")
 
 
 def paired_episodes(net: PackingNet, sequences: Sequence[Tensor], samples: int,
                     env_kwargs: dict[str, Any], generator: torch.Generator,
-                    return_scale: float = 10.0) -> tuple[TensorDictBase, dict[str, float]]:
+                    return_scale: float = 10.0,
+                    baseline: str = "greedy") -> tuple[TensorDictBase, dict[str, float]]:
     """Play each sequence greedily once and ``samples`` times sampled; keep the sampled steps.
 
     Args:
@@ -61,17 +68,24 @@ def paired_episodes(net: PackingNet, sequences: Sequence[Tensor], samples: int,
         env_kwargs: :class:`~rlpack.envs.PackingEnv` settings (bin, b, k, rules, device).
         generator: the sampling RNG (on the env's device).
         return_scale: returns are ``packed_volume / (bin volume / return_scale)``.
+        baseline: one of :data:`BASELINES`: ``"greedy"`` (the sequence's greedy
+            return) or ``"samples"`` (the mean return of the sequence's other
+            sampled episodes). The greedy episode is played either way (its return is
+            logged).
 
     Returns:
         ``(batch, stats)``: a flat TensorDict of the sampled episodes' decisions (the
         network's observation keys, ``action_mask``, ``action``, ``episode`` (its env
         row: sequence ``episode // (1 + samples)``) and ``advantage`` = that episode's
-        return minus its sequence's greedy return) and the mean greedy and sampled
-        returns and the number of env steps.
+        return minus its baseline) and the mean greedy and sampled returns and the
+        number of env steps.
     """
     if samples < 1 or not sequences:
         raise ValueError(f"need samples >= 1 and at least one sequence, got {samples} and "
                          f"{len(sequences)}")
+    if baseline not in BASELINES or (baseline == "samples" and samples < 2):
+        raise ValueError(f"baseline must be one of {BASELINES} ('samples' needs samples >= 2), "
+                         f"got {baseline!r} with samples={samples}")
     group = 1 + samples
     rows = [seq for seq in sequences for _ in range(group)]
     env = PackingEnv(batch_size=len(rows), sequences=pad_sequences(rows), **env_kwargs)
@@ -94,7 +108,13 @@ def paired_episodes(net: PackingNet, sequences: Sequence[Tensor], samples: int,
             td = step_mdp(env.step(td.set("action", action)))
     returns = td.get("packed_volume").double().reshape(-1) * return_scale / math.prod(env.bin_size)
     by_group = returns.view(len(sequences), group)
-    advantage = (by_group - by_group[:, :1]).reshape(-1).float()
+    if baseline == "greedy":
+        base = by_group[:, :1]
+    else:  # leave-one-out: the mean of the other samples (the greedy column's is unused)
+        sampled = by_group[:, 1:]
+        base = torch.cat([by_group[:, :1], (sampled.sum(1, keepdim=True) - sampled)
+                          / (samples - 1)], 1)
+    advantage = (by_group - base).reshape(-1).float()
     batch = torch.cat(steps)
     batch.set("advantage", advantage[batch.get("episode")])
     stats = {"rl/greedy_return": float(by_group[:, 0].mean()),
@@ -110,8 +130,8 @@ def self_critical_loss(net: PackingNet, batch: TensorDictBase, episodes: int) ->
         batch: :func:`paired_episodes` output.
         episodes: the number of sampled episodes in ``batch`` (the mean is per episode).
 
-    Decisions of episodes that scored exactly their greedy return (often a third of
-    them) are left out of the forward and backward passes: their term is zero.
+    Decisions of episodes whose advantage is exactly 0 (with the greedy baseline often
+    a third of them) are left out of the forward and backward passes: their term is zero.
     """
     batch = batch[batch.get("advantage") != 0]  # the rest add exactly 0 to loss and gradient
     logits = masked_logits(net.policy_logits(*(batch.get(k) for k in observation_keys(net))),

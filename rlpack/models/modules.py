@@ -178,6 +178,10 @@ def make_actor_critic(net: PackingNet, *, return_log_prob: bool = True,
 class NetworkPolicy(TensorDictModuleBase):
     """Write ``action`` from the network's masked logits: argmax (greedy) or a sample.
 
+    With ``average_symmetries`` it acts on the mean of the network's policies seen in
+    the bin's symmetric frames (:func:`~rlpack.models.averaging.symmetry_averaged_probs`:
+    8 views of a square bin in one batched pass), still reading only the observation.
+
     Runs without gradients. Rows with no feasible action get action 0 (the env
     leaves a done row untouched). Sampling uses its own generator (``seed``), so
     runs are reproducible and no global RNG state is touched.
@@ -186,6 +190,7 @@ class NetworkPolicy(TensorDictModuleBase):
         net: the network.
         mode: ``"greedy"`` or ``"sample"``.
         seed: seed of the sampling generator.
+        average_symmetries: act on the policy averaged over the bin's symmetries.
 
     Examples:
         >>> from rlpack.envs import PackingEnv
@@ -199,40 +204,50 @@ class NetworkPolicy(TensorDictModuleBase):
         ``NetworkPolicy.from_checkpoint("run/net.pt", device="cpu")``.
     """
 
-    def __init__(self, net: PackingNet, mode: str = "greedy", seed: int = 0):
+    def __init__(self, net: PackingNet, mode: str = "greedy", seed: int = 0,
+                 average_symmetries: bool = False):
         super().__init__()
         if mode not in ("greedy", "sample"):
             raise ValueError(f"mode must be 'greedy' or 'sample', got {mode!r}")
         self.net = net
         self.mode = mode
         self.seed = int(seed)
+        self.average_symmetries = bool(average_symmetries)
         self._generator: torch.Generator | None = None
         self.in_keys = observation_keys(net) + ["action_mask"]
         self.out_keys = ["action"]
 
     @classmethod
     def from_checkpoint(cls, path, device: str | torch.device = "cpu", mode: str = "greedy",
-                        seed: int = 0, bin_size: Sequence[int] | None = None) -> "NetworkPolicy":
+                        seed: int = 0, bin_size: Sequence[int] | None = None,
+                        average_symmetries: bool = False) -> "NetworkPolicy":
         """Load the network of a checkpoint (:func:`~rlpack.models.load_network`), at
         ``bin_size`` when given (a network trained at 10x10 acting at 20x20, say)."""
         from .checkpoint import load_network
 
-        return cls(load_network(path, device, bin_size=bin_size), mode=mode, seed=seed)
+        return cls(load_network(path, device, bin_size=bin_size), mode=mode, seed=seed,
+                   average_symmetries=average_symmetries)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = [tensordict.get(k) for k in self.in_keys[:-1]]
         mask = tensordict.get("action_mask")
-        with torch.no_grad():
-            logits = masked_logits(self.net.policy_logits(*obs), mask)
+        if self.average_symmetries:  # scores: probabilities averaged over the views
+            from .averaging import symmetry_averaged_probs  # it imports this module
+
+            scores = symmetry_averaged_probs(self.net, *obs[:2], mask, *obs[2:])
+        else:  # scores: masked logits
+            with torch.no_grad():
+                scores = masked_logits(self.net.policy_logits(*obs), mask)
         if self.mode == "greedy":
-            action = logits.argmax(-1)
+            action = scores.argmax(-1)
         else:
-            if self._generator is None or self._generator.device != logits.device:
-                self._generator = torch.Generator(device=logits.device)
+            if self._generator is None or self._generator.device != scores.device:
+                self._generator = torch.Generator(device=scores.device)
                 self._generator.manual_seed(self.seed)
-            probs = logits.reshape(-1, logits.shape[-1]).softmax(-1)
-            action = torch.multinomial(probs, 1, generator=self._generator)
-            action = action.reshape(logits.shape[:-1])
+            probs = scores if self.average_symmetries else scores.softmax(-1)
+            action = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1,
+                                       generator=self._generator)
+            action = action.reshape(scores.shape[:-1])
         action = torch.where(mask.any(-1), action, 0)
         tensordict.set("action", action)
         return tensordict

@@ -58,14 +58,17 @@ __all__ = [
 BEST_HEURISTIC = "best"
 
 
-def _network(env, checkpoint: str | None = None, mode: str = "greedy", seed: int = 0):
-    """A trained network acting alone (no search): argmax (or sampled) masked logits."""
+def _network(env, checkpoint: str | None = None, mode: str = "greedy", seed: int = 0,
+             average_symmetries: bool = False):
+    """A trained network acting alone (no search): argmax (or sampled) masked logits, of
+    one view or (``average_symmetries``) averaged over the bin's symmetric views."""
     if checkpoint is None:
         raise ValueError("policy 'network' needs a checkpoint (--checkpoint PATH)")
     from rlpack.models import NetworkPolicy
 
     return NetworkPolicy.from_checkpoint(checkpoint, device=env.device, mode=mode, seed=seed,
-                                         bin_size=tuple(env.bin_size))  # trained at another size: moved
+                                         bin_size=tuple(env.bin_size),
+                                         average_symmetries=average_symmetries)  # trained at another size: moved
 
 
 def _mcts(env, **kwargs):
