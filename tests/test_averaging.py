@@ -80,3 +80,27 @@ def test_averaged_network_policy_plays_feasible_episodes():
     live = ~td["done"].squeeze(-1)  # a done row's action is not played
     assert td["action_mask"].gather(-1, td["action"][..., None]).squeeze(-1)[live].all()
     assert bool(td["next", "done"][:, -1].all())
+
+
+
+def test_averaging_an_averaged_policy_changes_nothing():
+    """The group average is a projection: a policy that is already exactly equivariant
+    comes back unchanged, which holds only if each view is mapped back by its inverse."""
+    env, td = _midway((5, 5, 6), 2, 1)
+    net = from_env(env, "tiny")
+
+    def averaged(height_map, buffer):  # unmasked: mass only where the item fits the walls
+        everywhere = torch.ones(*height_map.shape[:-2], net.shape.num_actions, dtype=torch.bool)
+        return symmetry_averaged_probs(net, height_map, buffer, everywhere)
+
+    class Equivariant(torch.nn.Module):
+        shape = net.shape
+
+        def policy_logits(self, height_map, buffer, lookahead=None):
+            return averaged(height_map, buffer).clamp_min(1e-30).log()
+
+    mask = td["action_mask"]
+    expected = averaged(td["height_map"], td["buffer"]) * mask
+    expected = expected / expected.sum(-1, keepdim=True)
+    again = symmetry_averaged_probs(Equivariant(), td["height_map"], td["buffer"], mask)
+    assert torch.allclose(again, expected, atol=1e-5)
