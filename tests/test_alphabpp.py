@@ -16,8 +16,9 @@ from tensordict import TensorDict
 
 from rlpack.algorithms import ALGORITHMS
 from rlpack.algorithms.alphabpp import AlphaBPP, AlphaBPPConfig, EpisodeAssembler
-from rlpack.envs import core
-from rlpack.models import NetworkPolicy, load_network
+from rlpack.envs import PackingEnv, core
+from rlpack.models import NetworkPolicy, load_network, observation_keys
+from rlpack.policies import make_policy
 from rlpack.training import load_checkpoint
 from rlpack.training.loop import train
 
@@ -346,3 +347,27 @@ def test_halving_search_with_a_one_hot_target_labels_its_own_move():
                 dict(item_model="oracle"), dict(considered_actions=0)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             tiny(**bad)
+
+
+def test_mask_plane_nets_run_every_stage_and_round_trip(tmp_path):
+    """NetConfig(mask_planes=True) through the supervised, RL and search stages, a
+    checkpoint, and the evaluation recipe's network policy (feasible moves only)."""
+    cfg = tiny(net_mask_planes=True, pretrain_teacher="first-fit", pretrain_episodes=8,
+               pretrain_epochs=1, rl_iterations=1, rl_sequences=2, rl_samples=2,
+               updates_per_iteration=1, min_replay=8, batch_size=8)
+    algo = AlphaBPP(cfg)
+    try:
+        assert "action_mask" in observation_keys(algo.net)
+        for i in range(3):  # warm start + RL update, then a search iteration
+            metrics = algo.iteration(i)
+        assert any(k.startswith("loss") or k.startswith("train") for k in metrics)
+        algo.export_network(tmp_path / "net.pt")
+    finally:
+        algo.close()
+    net = load_network(tmp_path / "net.pt")
+    assert net.config.mask_planes
+    env = PackingEnv(batch_size=3, bin_size=(4, 4, 4), size_range=(1, 2), generator="cut1", seed=3)
+    td = env.rollout(100, make_policy("network", env, checkpoint=str(tmp_path / "net.pt")),
+                     break_when_all_done=True)
+    live = ~td["done"].squeeze(-1)
+    assert td["action_mask"].gather(-1, td["action"][..., None]).squeeze(-1)[live].all()

@@ -96,7 +96,7 @@ def test_averaging_an_averaged_policy_changes_nothing():
     class Equivariant(torch.nn.Module):
         shape = net.shape
 
-        def policy_logits(self, height_map, buffer, lookahead=None):
+        def policy_logits(self, height_map, buffer, lookahead=None, action_mask=None):
             return averaged(height_map, buffer).clamp_min(1e-30).log()
 
     mask = td["action_mask"]

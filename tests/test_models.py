@@ -11,7 +11,7 @@ from rlpack.models import (CheckpointError, EnvShape, NetConfig, NetworkPolicy, 
                            from_env, load_checkpoint, load_network, make_actor_critic,
                            make_policy_value, masked_distribution, masked_logits,
                            ValueHeadBoundError, observation_planes, parameter_count,
-                           save_checkpoint)
+                           observation_keys, save_checkpoint)
 from rlpack.policies import make_policy
 
 CASES = [  # (W, L, b, k, n)
@@ -325,3 +325,26 @@ def test_a_10x10_network_acts_at_other_sizes_with_its_policy_only(tmp_path):
     env = PackingEnv(batch_size=2, bin_size=(20, 20, 20), generator="rs")
     policy = make_policy("network", env, checkpoint=str(path))  # the registry moves it
     assert policy.net.shape.bin_size == (20, 20, 20)
+
+
+def test_mask_planes_read_the_action_mask_by_name_or_position():
+    env = _env(5, 5, 2, 1, 0, batch=3)
+    td = env.reset()
+    net = PackingNet(EnvShape.from_env(env), NetConfig.preset("tiny", mask_planes=True))
+    assert observation_keys(net) == ["height_map", "buffer", "action_mask"]
+    assert net.policy_trunk[0].in_channels == EnvShape.from_env(env).in_channels + 4
+    hm, buf, mask = td["height_map"], td["buffer"], td["action_mask"]
+    by_name = net.policy_logits(hm, buf, action_mask=mask)
+    assert torch.equal(by_name, net.policy_logits(hm, buf, mask))
+    assert not torch.equal(by_name, net.policy_logits(hm, buf, action_mask=~mask))  # it reads it
+    with pytest.raises(ValueError, match="action_mask"):
+        net.policy_logits(hm, buf)
+    # a lookahead net takes the lookahead first, then the mask
+    env = _env(5, 5, 1, 0, 2)
+    td = env.reset()
+    net = PackingNet(EnvShape.from_env(env), NetConfig.preset("tiny", mask_planes=True))
+    assert observation_keys(net) == ["height_map", "buffer", "lookahead", "action_mask"]
+    obs = [td[k] for k in observation_keys(net)]
+    assert torch.equal(net.policy_logits(*obs), net.policy_logits(
+        td["height_map"], td["buffer"], lookahead=td["lookahead"], action_mask=td["action_mask"]))
+    assert NetworkPolicy(net).in_keys == observation_keys(net)

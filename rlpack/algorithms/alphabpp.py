@@ -183,6 +183,8 @@ class AlphaBPPConfig(CommonConfig):
     # evaluation scores it (and the live weights, as eval/live_*) and network files hold it;
     # when the stage ends the network takes its weights. It never changes an update.
     rl_average: float = 0.0
+    # the nets also read the action mask as b*(k+1) input planes (NetConfig.mask_planes)
+    net_mask_planes: bool = False
     init_network: str = ""  # a network.pt whose weights start the run (an earlier run's; of any bin size)
 
     def __post_init__(self) -> None:
@@ -249,7 +251,8 @@ def make_network(env: PackingEnv, cfg: AlphaBPPConfig) -> PackingNet:
         >>> make_network(make_env(cfg, num_envs=1), cfg).config
         NetConfig(width=8, depth=2, shared_trunk=False, value_tanh=True)
     """
-    config = NetConfig(width=cfg.net_width, depth=cfg.net_depth, shared_trunk=False, value_tanh=True)
+    config = NetConfig(width=cfg.net_width, depth=cfg.net_depth, shared_trunk=False, value_tanh=True,
+                       mask_planes=cfg.net_mask_planes)
     net = PackingNet(EnvShape.from_env(env), config).to(cfg.device)
     return net.set_precision(resolve_precision(cfg.precision, cfg.device))
 
@@ -328,7 +331,8 @@ class AlphaBPP(NetworkAlgorithm):
         self.policy = make_search_policy(self.env, self.net, cfg)
         self.bin_volume = math.prod(cfg.bin_size)
         self.obs_keys = observation_keys(self.net)
-        self.assembler = EpisodeAssembler(self.obs_keys + ["action_mask", "mcts_policy"],
+        self.assembler = EpisodeAssembler(list(dict.fromkeys(self.obs_keys + ["action_mask"]))
+                                          + ["mcts_policy"],
                                           self.bin_volume, cfg.z_scale)
         self.replay = self._make_replay()
         self.loss = AlphaBPPLoss.from_network(self.net, l2_policy=cfg.l2_policy, l2_value=cfg.l2_value)

@@ -75,7 +75,9 @@ def symmetry_averaged_probs(net: PackingNet, height_map: Tensor, buffer: Tensor,
     state = TensorDict(entries, batch_size=batch, device=device).expand(views, *batch)
     image = apply_symmetry(state, g, bin_size=(w, l, h), rotations=net.shape.rotations, keys=_KEYS)
     with torch.no_grad():
-        logits = net.policy_logits(image["height_map"], image["buffer"], image.get("lookahead", None))
+        logits = net.policy_logits(image["height_map"], image["buffer"],
+                                   lookahead=image.get("lookahead", None),
+                                   action_mask=image["action_mask"])
     probs = masked_logits(logits, image["action_mask"]).softmax(-1)
     undo = torch.tensor(INVERSE_TABLE, device=device)[g]
     back = apply_symmetry(TensorDict(buffer=image["buffer"], mcts_policy=probs, batch_size=g.shape),

@@ -69,10 +69,13 @@ class NetConfig:
         value_head: ``"linear"`` (paper; a layer over every cell's features, bound
             to the bin size) or ``"pooled"`` (features averaged over the cells, then
             a ``width -> 1`` layer: the whole network runs at any bin size).
+        mask_planes: also read the env's ``action_mask`` as ``b*(k+1)`` input planes
+            (the support rules' verdict for every item, orientation and FLB cell), so
+            the trunk need not re-derive feasibility from the height map.
 
     Examples:
         >>> NetConfig.preset("paper")
-        NetConfig(width=128, depth=6, shared_trunk=False, value_tanh=True, value_head='linear')
+        NetConfig(width=128, depth=6, shared_trunk=False, value_tanh=True, value_head='linear', mask_planes=False)
         >>> NetConfig.preset("small", shared_trunk=True).shared_trunk
         True
     """
@@ -82,6 +85,7 @@ class NetConfig:
     shared_trunk: bool = False
     value_tanh: bool = True
     value_head: str = "linear"
+    mask_planes: bool = False
 
     def __post_init__(self) -> None:
         if int(self.width) < 1 or int(self.depth) < 1:
@@ -196,8 +200,10 @@ class PackingNet(nn.Module):
     """Policy logits and state value for packing observations.
 
     Inputs are the env's observation tensors with any batch shape ``*`` (also none):
-    ``height_map [*, W, L]``, ``buffer [*, b, 3]`` and, when the shape has lookahead,
-    ``lookahead [*, n, 3]``. Outputs: logits ``[*, b*(k+1)*W*L]`` in the env's flat
+    ``height_map [*, W, L]``, ``buffer [*, b, 3]``, when the shape has lookahead
+    ``lookahead [*, n, 3]``, and with ``config.mask_planes`` the ``action_mask
+    [*, b*(k+1)*W*L]`` (:func:`~rlpack.models.observation_keys` lists them; pass them
+    by those names, or in that order). Outputs: logits ``[*, b*(k+1)*W*L]`` in the env's flat
     action layout (unmasked) and value ``[*, 1]``.
 
     Args:
@@ -217,9 +223,9 @@ class PackingNet(nn.Module):
         self.config = NetConfig.preset(config) if isinstance(config, str) else config
         W, L, _ = shape.bin_size
         width, depth = self.config.width, self.config.depth
-        self.policy_trunk = conv_trunk(shape.in_channels, width, depth)
-        self.value_trunk = None if self.config.shared_trunk else conv_trunk(
-            shape.in_channels, width, depth)
+        in_channels = shape.in_channels + (shape.action_channels if self.config.mask_planes else 0)
+        self.policy_trunk = conv_trunk(in_channels, width, depth)
+        self.value_trunk = None if self.config.shared_trunk else conv_trunk(in_channels, width, depth)
         self.policy_head = nn.Conv2d(width, shape.action_channels, 1)
         pooled = self.config.value_head == "pooled"
         self.value_head: nn.Linear | None = nn.Linear(width if pooled else width * W * L, 1)
@@ -305,9 +311,24 @@ class PackingNet(nn.Module):
             yield from self.value_head.parameters()
 
     # --------------------------------------------------------------- forward
-    def planes(self, height_map: Tensor, buffer: Tensor,
-               lookahead: Tensor | None = None) -> tuple[Tensor, torch.Size]:
-        """Input planes flattened to ``[B, C, W, L]`` and the original batch shape."""
+    def planes(self, height_map: Tensor, buffer: Tensor, *extra: Tensor | None,
+               lookahead: Tensor | None = None,
+               action_mask: Tensor | None = None) -> tuple[Tensor, torch.Size]:
+        """Input planes flattened to ``[B, C, W, L]`` and the original batch shape.
+
+        ``extra`` are the observation keys after the buffer, in
+        :func:`~rlpack.models.observation_keys` order (the lookahead when the shape has
+        one, then the action mask when ``config.mask_planes``); or pass them by name.
+        """
+        if extra:
+            names = (["lookahead"] if self.shape.lookahead else []) + (
+                ["action_mask"] if self.config.mask_planes else [])
+            if len(extra) > len(names) and not all(e is None for e in extra[len(names):]):
+                raise ValueError(f"this network reads {['height_map', 'buffer'] + names}, "
+                                 f"got {2 + len(extra)} inputs")
+            given = dict(zip(names, extra))
+            lookahead = given.get("lookahead", lookahead)
+            action_mask = given.get("action_mask", action_mask)
         W, L, H = self.shape.bin_size
         b, n = self.shape.buffer_size, self.shape.lookahead
         if tuple(height_map.shape[-2:]) != (W, L):
@@ -322,6 +343,14 @@ class PackingNet(nn.Module):
         dtype = self.policy_head.weight.dtype
         x = observation_planes(height_map, buffer, lookahead if n else None, height=H, dtype=dtype)
         batch = x.shape[:-3]
+        if self.config.mask_planes:
+            channels = self.shape.action_channels
+            if action_mask is None or action_mask.shape[-1] != channels * W * L:
+                got = None if action_mask is None else tuple(action_mask.shape)
+                raise ValueError(f"this network reads action_mask [*, {channels * W * L}] "
+                                 f"(NetConfig mask_planes), got {got}")
+            mask = action_mask.reshape(*batch, channels, W, L).to(dtype)
+            x = torch.cat([x, mask], dim=-3)
         # no explicit layout change: a conv whose weight is channels-last takes its input and
         # returns its output in that layout (and an explicit one would break under vmap)
         return x.reshape(-1, *x.shape[-3:]), batch
@@ -343,24 +372,27 @@ class PackingNet(nn.Module):
             v = torch.tanh(v)
         return v.reshape(*batch, 1)
 
-    def policy_logits(self, height_map: Tensor, buffer: Tensor,
-                      lookahead: Tensor | None = None) -> Tensor:
+    def policy_logits(self, height_map: Tensor, buffer: Tensor, *extra: Tensor | None,
+                     lookahead: Tensor | None = None, action_mask: Tensor | None = None) -> Tensor:
         """Unmasked logits ``[*, b*(k+1)*W*L]`` in the env's flat action layout."""
-        x, batch = self.planes(height_map, buffer, lookahead)
+        x, batch = self.planes(height_map, buffer, *extra, lookahead=lookahead,
+                               action_mask=action_mask)
         with self._autocast(x):
             return self._logits(self.policy_trunk(x), batch).to(x.dtype)
 
-    def state_value(self, height_map: Tensor, buffer: Tensor,
-                    lookahead: Tensor | None = None) -> Tensor:
+    def state_value(self, height_map: Tensor, buffer: Tensor, *extra: Tensor | None,
+                   lookahead: Tensor | None = None, action_mask: Tensor | None = None) -> Tensor:
         """Value ``[*, 1]`` (in [-1, 1] when ``value_tanh``)."""
-        x, batch = self.planes(height_map, buffer, lookahead)
+        x, batch = self.planes(height_map, buffer, *extra, lookahead=lookahead,
+                               action_mask=action_mask)
         with self._autocast(x):
             return self._value((self.value_trunk or self.policy_trunk)(x), batch).to(x.dtype)
 
-    def forward(self, height_map: Tensor, buffer: Tensor,
-                lookahead: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def forward(self, height_map: Tensor, buffer: Tensor, *extra: Tensor | None,
+               lookahead: Tensor | None = None, action_mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``(logits, value)``; a shared trunk runs once."""
-        x, batch = self.planes(height_map, buffer, lookahead)
+        x, batch = self.planes(height_map, buffer, *extra, lookahead=lookahead,
+                               action_mask=action_mask)
         with self._autocast(x):
             h = self.policy_trunk(x)
             v = h if self.value_trunk is None else self.value_trunk(x)

@@ -38,14 +38,17 @@ from .cnn import PackingNet
 
 
 def observation_keys(net: PackingNet) -> list[str]:
-    """The env keys a network reads: ``height_map``, ``buffer`` (and ``lookahead``).
+    """The env keys a network reads, in its inputs' order: ``height_map``, ``buffer``
+    (then ``lookahead`` when its shape has one, and ``action_mask`` with
+    ``NetConfig(mask_planes=True)``).
 
     Examples:
         >>> from rlpack.models import EnvShape, PackingNet
         >>> observation_keys(PackingNet(EnvShape((4, 4, 4), lookahead=2), "tiny"))
         ['height_map', 'buffer', 'lookahead']
     """
-    return ["height_map", "buffer"] + (["lookahead"] if net.shape.lookahead else [])
+    return (["height_map", "buffer"] + (["lookahead"] if net.shape.lookahead else [])
+            + (["action_mask"] if net.config.mask_planes else []))
 
 
 def masked_logits(logits: Tensor, mask: Tensor) -> Tensor:
@@ -214,7 +217,8 @@ class NetworkPolicy(TensorDictModuleBase):
         self.seed = int(seed)
         self.average_symmetries = bool(average_symmetries)
         self._generator: torch.Generator | None = None
-        self.in_keys = observation_keys(net) + ["action_mask"]
+        self.obs_keys = observation_keys(net)
+        self.in_keys = list(dict.fromkeys(self.obs_keys + ["action_mask"]))
         self.out_keys = ["action"]
 
     @classmethod
@@ -229,12 +233,13 @@ class NetworkPolicy(TensorDictModuleBase):
                    average_symmetries=average_symmetries)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs = [tensordict.get(k) for k in self.in_keys[:-1]]
+        obs = [tensordict.get(k) for k in self.obs_keys]
         mask = tensordict.get("action_mask")
         if self.average_symmetries:  # scores: probabilities averaged over the views
             from .averaging import symmetry_averaged_probs  # it imports this module
 
-            scores = symmetry_averaged_probs(self.net, *obs[:2], mask, *obs[2:])
+            scores = symmetry_averaged_probs(self.net, *obs[:2], mask,
+                                             tensordict.get("lookahead", None))
         else:  # scores: masked logits
             with torch.no_grad():
                 scores = masked_logits(self.net.policy_logits(*obs), mask)

@@ -100,7 +100,8 @@ class LogitsPolicy(TensorDictModuleBase):
         self.generator = generator
         self.logits_key = logits_key
         self.autocast = autocast
-        self.in_keys = list(getattr(net, "in_keys", ["height_map", "buffer"])) + ["action_mask"]
+        self.in_keys = list(dict.fromkeys([*getattr(net, "in_keys", ["height_map", "buffer"]),
+                                           "action_mask"]))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask = tensordict.get("action_mask")
