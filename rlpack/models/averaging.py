@@ -31,7 +31,7 @@ from torch import Tensor
 from rlpack.transforms import INVERSE_TABLE, SymmetryKeys, allowed_elements, apply_symmetry
 
 from .cnn import PackingNet
-from .modules import masked_logits
+from .masking import masked_logits
 
 #: the entries :func:`symmetry_averaged_probs` moves between frames
 _KEYS = SymmetryKeys(sequence="_unused", placed_size=None, placed_position=None)

@@ -34,7 +34,9 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import Tensor, nn
 from torchrl.modules import MaskedCategorical, ProbabilisticActor, ValueOperator
 
+from .averaging import symmetry_averaged_probs
 from .cnn import PackingNet
+from .masking import masked_logits
 
 
 def observation_keys(net: PackingNet) -> list[str]:
@@ -49,23 +51,6 @@ def observation_keys(net: PackingNet) -> list[str]:
     """
     return (["height_map", "buffer"] + (["lookahead"] if net.shape.lookahead else [])
             + (["action_mask"] if net.config.mask_planes else []))
-
-
-def masked_logits(logits: Tensor, mask: Tensor) -> Tensor:
-    """``logits`` with infeasible entries (``mask`` False) set to the dtype's minimum.
-
-    Softmax then gives exactly 0 there; a row with no feasible action stays finite
-    (uniform) instead of NaN.
-
-    Examples:
-        >>> p = masked_logits(torch.zeros(3), torch.tensor([True, False, True])).softmax(-1)
-        >>> p.tolist()
-        [0.5, 0.0, 0.5]
-    """
-    if mask.shape != logits.shape:
-        raise ValueError(f"action_mask shape {tuple(mask.shape)} != logits shape "
-                         f"{tuple(logits.shape)}")
-    return logits.masked_fill(~mask.bool(), torch.finfo(logits.dtype).min)
 
 
 def masked_distribution(logits: Tensor, mask: Tensor) -> MaskedCategorical:
@@ -236,8 +221,6 @@ class NetworkPolicy(TensorDictModuleBase):
         obs = [tensordict.get(k) for k in self.obs_keys]
         mask = tensordict.get("action_mask")
         if self.average_symmetries:  # scores: probabilities averaged over the views
-            from .averaging import symmetry_averaged_probs  # it imports this module
-
             scores = symmetry_averaged_probs(self.net, *obs[:2], mask,
                                              tensordict.get("lookahead", None))
         else:  # scores: masked logits
