@@ -142,7 +142,8 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
     when its run dir (``runs / NAME``, NAME from the config's ``run_dir``) holds the
     run's logs, its minutes, RL updates, supervised agreement and held-out curve, counted
     up to the network's own frames (a ``network_best.pt`` snapshot of a run that went on
-    is not credited with the updates after it)."""
+    is not credited with the updates after it). Without the logs, the minutes are the
+    file's own ``train_seconds`` (written by ``rlpack.training.train``) when it has them."""
     network = load_checkpoint(network_path)
     cfg = network.get("config", {})
     summary = {"frames": network.get("frames"), "search_updates": network.get("updates"),
@@ -151,7 +152,9 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
                "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg),
                "search_oracle": bool(cfg.get("oracle")), "item_model": cfg.get("item_model")}
     run_dir = runs / pathlib.Path(cfg.get("run_dir") or cell.name).name
-    if not _has(run_dir, "time/iteration_s"):
+    if not _has(run_dir, "time/iteration_s"):  # the logs are gone: the file's own record
+        if network.get("train_seconds") is not None:
+            summary["minutes"] = round(float(network["train_seconds"]) / 60, 1)
         return summary
     frames = summary["frames"]
 

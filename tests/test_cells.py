@@ -146,6 +146,16 @@ def test_cell_results_counts_a_snapshots_training_up_to_its_own_frames(tmp_path)
         2.0, 2, [[200, 0.7]])
 
 
+def test_cell_results_reads_the_minutes_from_the_network_file_when_the_logs_are_gone(tmp_path):
+    from rlpack.models import EnvShape, PackingNet, save_checkpoint
+
+    net = save_checkpoint(tmp_path / "n.pt", PackingNet(EnvShape((4, 4, 4)), "tiny"), frames=200,
+                          train_seconds=750.0, iterations=12,
+                          config={**cell_config("cut1_k0_b1"), "run_dir": "runs/gone"})
+    summary = _cell_results()["training_summary"](CELLS["cut1_k0_b1"], net, tmp_path / "runs")
+    assert summary["minutes"] == 12.5 and "held_out_curve" not in summary
+
+
 def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
     """The sweep recipe runs the cell's search per setting on generated sequences and merges
     each setting's row into its results file (a rerun replaces, a new setting adds)."""

@@ -59,8 +59,8 @@ class _Counter(Algorithm):
     def evaluate(self):
         return {"w": float(self.w)}
 
-    def export_network(self, path):
-        save_checkpoint(path, {"w": self.w.detach()})
+    def export_network(self, path, **extra):
+        save_checkpoint(path, {"w": self.w.detach(), **extra})
 
     @property
     def frames(self):
@@ -102,6 +102,19 @@ def test_resume_continues_and_refuses_overwrite(tmp_path):
     assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["iteration"] == 6
 
 
+def test_network_files_record_the_run_time_and_iterations_across_a_resume(tmp_path):
+    cfg = _Cfg(run_dir=str(tmp_path / "run"), iterations=2, checkpoint_every=2, eval_every=0,
+               wandb="disabled", progress=False, sleep=0.2)
+    train(_Counter(cfg), cfg)
+    first = load_checkpoint(tmp_path / "run" / "network.pt")  # seconds rounded to 0.1
+    assert first["iterations"] == 2 and first["train_seconds"] >= 0.3
+    cfg.resume, cfg.iterations = True, 4
+    train(_Counter(cfg), cfg)
+    second = load_checkpoint(tmp_path / "run" / "network.pt")
+    assert second["iterations"] == 4  # the resumed run's time adds to the first part's
+    assert second["train_seconds"] >= first["train_seconds"] + 0.3
+
+
 class _Worsening(_Counter):
     """Its held-out score only falls: the run must select the network it started from."""
 
@@ -110,8 +123,8 @@ class _Worsening(_Counter):
     def evaluate(self):
         return {"utilization": 0.5 - 0.01 * self.steps}
 
-    def export_network(self, path):
-        save_checkpoint(path, {"w": self.w.detach(), "steps": self.steps})
+    def export_network(self, path, **extra):
+        save_checkpoint(path, {"w": self.w.detach(), "steps": self.steps, **extra})
 
 
 def test_a_new_run_scores_its_starting_network_and_keeps_it_when_nothing_beats_it(tmp_path):

@@ -287,10 +287,11 @@ class NetworkAlgorithm(Algorithm):
         return {"utilization": summary["mean"]["utilization"],
                 "packed_items": summary["mean"]["packed_items"], "time_s": result.wall_time}
 
-    def export_network(self, path: pathlib.Path) -> None:
-        """Write the network (:func:`rlpack.models.save_checkpoint`; ``load_network`` reads it)."""
+    def export_network(self, path: pathlib.Path, **extra: Any) -> None:
+        """Write the network (:func:`rlpack.models.save_checkpoint`; ``load_network`` reads it)
+        with the ``extra`` entries."""
         save_checkpoint(path, self.scored_network(), algorithm=self.name, frames=self.frames_done,
-                        updates=self.updates, config=_plain(dataclasses.asdict(self.cfg)))
+                        updates=self.updates, config=_plain(dataclasses.asdict(self.cfg)), **extra)
 
     @property
     def frames(self) -> int:

@@ -9,7 +9,9 @@ An :class:`Algorithm` owns its env, networks, optimiser and replay; one call of
   ``checkpoint_every`` iterations and at the end; ``resume=True`` continues from it,
   so a killed run loses at most one checkpoint interval;
 * ``<run_dir>/network.pt``: the policy network alone (``export_network(path)``),
-  which ``recipes/evaluate.py --policy network --checkpoint PATH`` evaluates;
+  which ``recipes/evaluate.py --policy network --checkpoint PATH`` evaluates; it also
+  records ``train_seconds`` and ``iterations`` (this run's time and iterations up to that
+  network), so a committed network file says how long it trained without the run's logs;
 * logs (CSV always, wandb offline by default) and a held-out evaluation of the
   policy alone every ``eval_every`` iterations;
 * ``<run_dir>/network_best.pt``: the network at its best held-out evaluation so far
@@ -78,8 +80,9 @@ class Algorithm(abc.ABC):
         """Held-out evaluation of the policy alone (greedy, no search, non-oracle)."""
 
     @abc.abstractmethod
-    def export_network(self, path: pathlib.Path) -> None:
-        """Write the policy network as a file ``recipes/evaluate.py`` can load."""
+    def export_network(self, path: pathlib.Path, **extra: Any) -> None:
+        """Write the policy network as a file ``recipes/evaluate.py`` can load, with the
+        ``extra`` entries (:func:`train` passes ``train_seconds`` and ``iterations``)."""
 
     @property
     def frames(self) -> int:
@@ -114,7 +117,7 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     remove_stale_temp_files(run_dir)
     ckpt = run_dir / "checkpoint.pt"
-    start, best = 0, float("-inf")
+    start, best, seconds = 0, float("-inf"), 0.0  # seconds: time in iterations, this run
     if ckpt.exists():
         if not cfg.resume:
             raise FileExistsError(f"{ckpt} exists: pass --resume to continue that run, "
@@ -129,6 +132,7 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
         set_rng_state(state["rng"])
         start = int(state["iteration"])
         best = float(state.get("best_eval", best))
+        seconds = float(state.get("train_seconds", seconds))
         if "csv_sizes" in state:
             truncate_csv(run_dir, state["csv_sizes"])
     elif cfg.resume:
@@ -136,11 +140,14 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
     (run_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
     logger = RunLogger(run_dir, algo.name, cfg.wandb, to_dict(cfg))
 
+    def export(name: str, done: int) -> None:
+        algo.export_network(run_dir / name, train_seconds=round(seconds, 1), iterations=done)
+
     def checkpoint(done: int) -> None:
         save_checkpoint(ckpt, {"algo": algo.state_dict(), "rng": rng_state(), "iteration": done,
                                "config": to_dict(cfg), "algorithm": algo.name, "best_eval": best,
-                               "csv_sizes": csv_sizes(run_dir)})
-        algo.export_network(run_dir / "network.pt")
+                               "train_seconds": seconds, "csv_sizes": csv_sizes(run_dir)})
+        export("network.pt", done)
 
     metrics: dict[str, Any] = {}
     if start == 0 and cfg.eval_every:  # the starting network is a candidate too (and the
@@ -149,7 +156,7 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
         logger.log(scores, step=algo.frames)
         if "eval/utilization" in scores:
             best = scores["eval/utilization"]
-            algo.export_network(run_dir / "network_best.pt")
+            export("network_best.pt", 0)
     # redirected to a log file, the bar writes a line a minute instead of one per update
     bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
                disable=not cfg.progress, desc=algo.name,
@@ -158,12 +165,13 @@ def train(algo: Algorithm, cfg: CommonConfig) -> dict[str, Any]:
         t0 = time.perf_counter()
         metrics = dict(algo.iteration(index))
         metrics["time/iteration_s"] = time.perf_counter() - t0
+        seconds += metrics["time/iteration_s"]
         done = index + 1
         if cfg.eval_every and done % cfg.eval_every == 0:
             metrics.update({f"eval/{k}": v for k, v in algo.evaluate().items()})
             if metrics.get("eval/utilization", best) > best:
                 best = metrics["eval/utilization"]
-                algo.export_network(run_dir / "network_best.pt")
+                export("network_best.pt", done)
         logger.log(metrics, step=algo.frames)
         bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items() if k.startswith(("eval/", "loss"))},
                         refresh=False)
