@@ -155,6 +155,7 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
     if not _has(run_dir, "time/iteration_s"):  # the logs are gone: the file's own record
         if network.get("train_seconds") is not None:
             summary["minutes"] = round(float(network["train_seconds"]) / 60, 1)
+            summary["minutes_from"] = "network file"
         return summary
     frames = summary["frames"]
 
@@ -290,7 +291,8 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
     training = training_summary(cell, network_path, runs)
     digest = file_digest(network_path)
     previous = _study().get("cells", {}).get(cell.name, {})
-    if previous.get("network_sha256") == digest and "minutes" not in training:
+    logs_gone = "minutes" not in training or "minutes_from" in training
+    if previous.get("network_sha256") == digest and logs_gone:
         training = previous["training"]  # same network, its run's logs are gone: keep them
     start = pathlib.Path(training.get("init_network") or "")
     if training.get("init_network") and previous.get("network_sha256") == _file_digest_or(start):

@@ -153,7 +153,8 @@ def test_cell_results_reads_the_minutes_from_the_network_file_when_the_logs_are_
                           train_seconds=750.0, iterations=12,
                           config={**cell_config("cut1_k0_b1"), "run_dir": "runs/gone"})
     summary = _cell_results()["training_summary"](CELLS["cut1_k0_b1"], net, tmp_path / "runs")
-    assert summary["minutes"] == 12.5 and "held_out_curve" not in summary
+    assert summary["minutes"] == 12.5 and summary["minutes_from"] == "network file"
+    assert "held_out_curve" not in summary
 
 
 def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
