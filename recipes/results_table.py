@@ -226,6 +226,98 @@ def _split_bins(docs: list[tuple[pathlib.Path, dict]]) -> tuple[list, list[tuple
     return protocol, other
 
 
+#: Zhao et al. 2021's public reproduction, the policy network alone (k=0, b=1): the
+#: figures issue 13 sets as the second target (no packed-items counts were given)
+PUBLIC_REPRODUCTION = {"cut1": 0.751, "cut2": 0.679, "rs": 0.522}
+
+
+def _pm(paired: dict | None) -> str:
+    """``+0.60 ± 1.77 (38/26/36)`` in points from a paired entry (``–`` if none)."""
+    if not paired:
+        return "–"
+    return (f"{100 * paired['mean']:+.2f} ± {100 * paired['stderr']:.2f} "
+            f"({paired['wins']}/{paired['ties']}/{paired['losses']})")
+
+
+def _training_chain(training: dict) -> list[dict]:
+    """A cell's training records, first stage first (each continuation keeps its start's
+    record under ``earlier``)."""
+    chain = []
+    while training:
+        chain.append(training)
+        training = training.get("earlier") or {}
+    return chain[::-1]
+
+
+def _training_text(chain: list[dict]) -> str:
+    """Stages, minutes and frames over a training chain; minutes a record lost are said."""
+    stages = []
+    if any(t.get("pretrain_teacher") for t in chain):
+        stages.append(f"supervised ({next(t['pretrain_teacher'] for t in chain if t.get('pretrain_teacher'))})")
+    if any(t.get("rl_stage") for t in chain):
+        stages.append("self-critical RL")
+    if any(t.get("search_updates") for t in chain):
+        stages.append("search loop")
+    known = [t["minutes"] for t in chain if t.get("minutes") is not None]
+    lost = len(chain) - len(known)
+    minutes = (f"{sum(known):.0f} min" if known else "minutes not recorded") + (
+        f" (+ {lost} run{'s' * (lost > 1)} whose minutes were not recorded)" if known and lost else "")
+    frames = sum(int(t.get("frames", 0)) for t in chain)
+    updates = sum(int(t.get("rl_updates", 0)) for t in chain)
+    some = "at least " if any("frames" not in t for t in chain) else ""
+    return (" + ".join(stages) + f"; {minutes}; {some}{frames / 1e6:.2f} M frames"
+            + (f"; {updates} RL updates recorded" if updates else ""))
+
+
+def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
+    """Per cell: the committed network on Zhao's 1..100 and 101..300 paired against
+    ``best``, its search rows paired against it, where it stands against the published
+    figures, and how it was trained (``docs/studies/cells.json``, ``recipes/cell_results.py``)."""
+    if not studies.exists():
+        return []
+    cells = json.loads(studies.read_text(encoding="utf-8")).get("cells", {})
+
+    def target(k: int, b: int, data: str, name: str) -> float | None:
+        row = next((r for r in published if (r["rotations"], r["buffer_size"]) == (k, b)
+                    and name in r["method"] and data in r["cells"]), None)
+        return None if row is None else row["cells"][data]["utilization"]
+
+    lines = ["## Trained networks, cell by cell", "",
+             "Each cell's committed network (`docs/results/networks/CELL.pt`), greedy and "
+             "non-oracle, trained on generated sequences of its data set only and selected on "
+             "held-out generated ones. Paired differences are in points of utilisation, ± the "
+             "paired standard error (wins/ties/losses): against `best` on Zhao's sequences "
+             "1..100 and on 101..300 (never used for training or selection); the search rows "
+             "(non-oracle, 100 simulations, the network as prior) against the network alone on "
+             "1..100. The published columns give the figure and the network's distance to it "
+             "(not paired: the papers give means only). From `docs/studies/cells.json` "
+             "(`python recipes/cell_results.py --cells CELL --simulations 100 [--root-selection halving]`).", "",
+             "| cell | network, 1..100 | − best, 1..100 | − best, 101..300 | PUCT search − network "
+             "| halving search − network | Zhao et al. 2021 | public reproduction | Puche & Lee 2022 |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    commands = []
+    for name, cell in cells.items():
+        if "test" not in cell or " " in name:  # only the nine committed cells
+            continue
+        k, b = (int(part[1:]) for part in name.split("_")[1:])
+        data = name.split("_")[0]
+        ours = cell["test"]["network"]["utilization"]
+        published_cols = []
+        for value in (target(k, b, data, "Zhao"), PUBLIC_REPRODUCTION.get(data) if (k, b) == (0, 1) else None,
+                      target(k, b, data, "Puche & Lee")):
+            published_cols.append("–" if value is None else f"{100 * value:.1f} ({100 * (ours - value):+.1f})")
+        search = [_pm((cell.get(key) or {}).get("search_minus_network")) for key in ("search", "search_halving")]
+        lines.append(f"| {name} | {100 * ours:.1f}% | {_pm(cell['test'].get('network_minus_best'))} | "
+                     f"{_pm((cell.get('further') or {}).get('network_minus_best'))} | "
+                     + " | ".join(search + published_cols) + " |")
+        chain = _training_chain(cell.get("training") or {})
+        commands.append(f"- `{name}`: {_training_text(chain)}. "
+                        + "; then ".join(f"`{t['command']}`" for t in chain if t.get("command")))
+    return lines + ["", "How each network was made (stages, CPU minutes and frames over all its "
+                    "runs, one thread each beside other work on 2 cores; the commands in order):",
+                    ""] + commands + [""]
+
+
 def _bins_section(rows: list[tuple[str, dict]]) -> list[str]:
     """The "Larger bins" tables: per bin, utilisation and the paired gap to ``best``."""
     if not rows:
@@ -332,6 +424,8 @@ def render_markdown(results_dir: pathlib.Path) -> str:
                 cells = " | ".join(_cell(r["cells"].get(d)) for d in DATASETS)
                 lines.append(f"| {r['method']} | {cells} | {r['source']} |")
         lines.append("")
+    lines += _cells_section(results_dir.parent / "studies" / "cells.json",
+                            [r for p, d in docs if p.name == "published.json" for r in d.get("rows", [])])
     lines += _comparison(docs)
     lines += _bins_section(other_bins)
     timing = [(d.get("title", p.stem), r) for p, d in docs for r in d.get("rows", [])

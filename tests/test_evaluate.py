@@ -231,6 +231,35 @@ def test_committed_results_render():
     assert "## k=0, b=1" in text and "| best |" in text
 
 
+def test_cells_section_sums_a_networks_runs_and_says_what_was_not_recorded(tmp_path):
+    """The per-cell table: paired rows, the distance to each published figure, and the
+    training chain (a continuation's start under ``earlier``) summed first stage first."""
+    ns = recipe("results_table.py")
+    paired = {"mean": -0.0065, "stderr": 0.0128, "wins": 43, "ties": 5, "losses": 52, "sequences": 100}
+    study = {"cells": {"cut2_k0_b3": {
+        "test": {"network": {"utilization": 0.745}, "network_minus_best": paired},
+        "further": {"network_minus_best": paired},
+        "search": {"search_minus_network": {**paired, "mean": 0.0177}},
+        "training": {"minutes": 94.0, "frames": 2_000_000, "rl_stage": True, "rl_updates": 600,
+                     "command": "python recipes/train.py B",
+                     "earlier": {"pretrain_teacher": "best", "rl_stage": True, "frames": 1_000_000,
+                                 "command": "python recipes/train.py A"}}},
+        "cut2_k0_b3 (docs/results/networks/alphabpp/cut2_k0_b3.pt)": {"test": {}}}}
+    path = tmp_path / "cells.json"
+    path.write_text(json.dumps(study))
+    published = [{"method": "AlphaGo adaptation (Puche & Lee 2022)", "rotations": 0, "buffer_size": 3,
+                  "cells": {"cut2": {"utilization": 0.771}}}]
+    lines = ns["_cells_section"](path, published)
+    rows = [line for line in lines if line.startswith("| cut2")]
+    assert rows == ["| cut2_k0_b3 | 74.5% | -0.65 ± 1.28 (43/5/52) | -0.65 ± 1.28 (43/5/52) | "
+                    "+1.77 ± 1.28 (43/5/52) | – | – | – | 77.1 (-2.6) |"]
+    made = next(line for line in lines if line.startswith("- `cut2_k0_b3`"))
+    assert "supervised (best) + self-critical RL; 94 min (+ 1 run whose minutes were not recorded)" in made
+    assert "3.00 M frames; 600 RL updates" in made
+    assert made.index("train.py A") < made.index("train.py B")
+    assert ns["_cells_section"](tmp_path / "absent.json", published) == []
+
+
 def test_readme_results_summary_is_the_committed_rows():
     """The README's summary table is generated from docs/results/*.json (kept in step)."""
     ns = recipe("results_table.py")
