@@ -145,18 +145,12 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
     is not credited with the updates after it). Without the logs, the minutes are the
     file's own ``train_seconds`` (written by ``rlpack.training.train``) when it has them."""
     network = load_checkpoint(network_path)
+    summary = record_summary(cell, network)
     cfg = network.get("config", {})
-    summary = {"frames": network.get("frames"), "search_updates": network.get("updates"),
-               "run_dir": cfg.get("run_dir"), "pretrain_teacher": cfg.get("pretrain_teacher"),
-               "init_network": cfg.get("init_network"), "rl_stage": cfg.get("rl_iterations", 0) > 0,
-               "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg),
-               "search_oracle": bool(cfg.get("oracle")), "item_model": cfg.get("item_model")}
     run_dir = runs / pathlib.Path(cfg.get("run_dir") or cell.name).name
     if not _has(run_dir, "time/iteration_s"):  # the logs are gone: the file's own record
-        if network.get("train_seconds") is not None:
-            summary["minutes"] = round(float(network["train_seconds"]) / 60, 1)
-            summary["minutes_from"] = "network file"
         return summary
+    summary.pop("minutes_from", None)
     frames = summary["frames"]
 
     def upto(metric: str) -> list[tuple[int, float]]:  # the points the network had seen
@@ -171,6 +165,24 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
             summary[key] = kind(points[-1][1])
     if _has(run_dir, "eval/utilization"):
         summary["held_out_curve"] = [list(p) for p in upto("eval/utilization")]
+    return summary
+
+
+def record_summary(cell: Cell, record: dict) -> dict:
+    """:func:`training_summary`'s fields from a network file's own record alone (its
+    config, frames, ``train_seconds``), and its start's record as ``earlier`` when the
+    run began from another network (``rlpack.algorithms.common.network_record``)."""
+    cfg = record.get("config", {})
+    summary = {"frames": record.get("frames"), "search_updates": record.get("updates"),
+               "run_dir": cfg.get("run_dir"), "pretrain_teacher": cfg.get("pretrain_teacher"),
+               "init_network": cfg.get("init_network"), "rl_stage": cfg.get("rl_iterations", 0) > 0,
+               "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg),
+               "search_oracle": bool(cfg.get("oracle")), "item_model": cfg.get("item_model")}
+    if record.get("train_seconds") is not None:
+        summary["minutes"] = round(float(record["train_seconds"]) / 60, 1)
+        summary["minutes_from"] = "network file"
+    if record.get("earlier"):
+        summary["earlier"] = record_summary(cell, record["earlier"])
     return summary
 
 
@@ -296,7 +308,7 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
         training = previous["training"]  # same network, its run's logs are gone: keep them
     start = pathlib.Path(training.get("init_network") or "")
     if training.get("init_network") and previous.get("network_sha256") == _file_digest_or(start):
-        training["earlier"] = previous["training"]
+        training["earlier"] = previous["training"]  # its logs' record is the richer one
     out: dict = {"cell": cell.name, "network": str(network_path), "network_sha256": digest,
                  "training": training, "committed": network_path == cell.network_path}
     for part, (first, num) in (("test", TEST), ("further", FURTHER)):

@@ -157,6 +157,22 @@ def test_cell_results_reads_the_minutes_from_the_network_file_when_the_logs_are_
     assert "held_out_curve" not in summary
 
 
+def test_cell_results_reads_a_continued_networks_lineage_from_its_file(tmp_path):
+    """The logs of both runs gone: the minutes of each come from the file's ``earlier``."""
+    from rlpack.models import EnvShape, PackingNet, save_checkpoint
+
+    cell = CELLS["cut2_k0_b3"]
+    start = {"config": {**cell_config(cell.name), "run_dir": "runs/scratch"}, "frames": 10,
+             "train_seconds": 3600.0}
+    net = save_checkpoint(tmp_path / "net.pt", PackingNet(EnvShape((10, 10, 10), buffer_size=3), "tiny"),
+                          train_seconds=600.0, frames=5, earlier=start,
+                          config={**cell_config(cell.name), "run_dir": "runs/on",
+                                  "init_network": "docs/results/networks/candidates/cut2_k0_b3.pt"})
+    summary = _cell_results()["training_summary"](cell, net, tmp_path / "runs")
+    assert summary["minutes"] == 10.0 and summary["earlier"]["minutes"] == 60.0
+    assert summary["earlier"]["run_dir"] == "runs/scratch" and "--run-dir runs/scratch" in summary["earlier"]["command"]
+
+
 def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
     """The sweep recipe runs the cell's search per setting on generated sequences and merges
     each setting's row into its results file (a rerun replaces, a new setting adds)."""

@@ -155,7 +155,7 @@ def test_sigkill_then_resume_reaches_same_step_count(tmp_path):
     script.write_text(SCRIPT.format(tests=str(pathlib.Path(__file__).parent), run=str(run)))
     proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
     ckpt = run / "checkpoint.pt"
-    deadline = time.time() + 60
+    deadline = time.time() + 600  # a wait, not a timing: on a loaded machine start-up is slow
     while time.time() < deadline:  # kill once a few checkpoints are down
         if ckpt.exists() and load_checkpoint(ckpt)["iteration"] >= 6:
             break
@@ -164,7 +164,7 @@ def test_sigkill_then_resume_reaches_same_step_count(tmp_path):
     proc.wait()
     saved = load_checkpoint(ckpt)["iteration"]
     assert 6 <= saved < 40
-    finished = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    finished = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
     assert finished.returncode == 0, finished.stderr
     assert "STEPS 40" in finished.stdout
     assert load_checkpoint(ckpt)["iteration"] == 40

@@ -79,7 +79,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 
-from rlpack.algorithms.common import NetworkAlgorithm
+from rlpack.algorithms.common import NetworkAlgorithm, network_record
 from rlpack.data import GENERATORS, make_sequences, resolve_size_range
 from rlpack.envs import PackingEnv
 from rlpack.models import (PRECISIONS, EnvShape, NetConfig, PackingNet, load_network, observation_keys,
@@ -364,6 +364,7 @@ class AlphaBPP(NetworkAlgorithm):
         one (:meth:`PackingNet.at_bin_size`). A linear value head cannot move: this
         network's freshly initialised value head is kept then (the policy moves)."""
         start = load_network(path, self.cfg.device)
+        self.start_record = network_record(path)
         if start.shape.bin_size != self.net.shape.bin_size:
             start = start.at_bin_size(self.net.shape.bin_size)
         if start.config != self.net.config or start.shape != self.net.shape:

@@ -47,8 +47,8 @@ from torchrl.objectives.value import GAE
 from rlpack.data import GENERATORS, find_zhao, make_sequences, resolve_size_range
 from rlpack.envs import PackingEnv
 from rlpack.evaluation import Dataset, evaluate, load_dataset
-from rlpack.models import (EnvShape, NetConfig, NetworkPolicy, PackingNet, make_actor_critic,
-                           save_checkpoint)
+from rlpack.models import (EnvShape, NetConfig, NetworkPolicy, PackingNet, load_checkpoint,
+                           make_actor_critic, save_checkpoint)
 from rlpack.training import CommonConfig
 from rlpack.training.config import collector_problems
 from rlpack.training.loop import Algorithm
@@ -194,7 +194,7 @@ def make_network(env: PackingEnv, cfg: ModelFreeConfig) -> PackingNet:
     Examples:
         >>> cfg = ModelFreeConfig(bin_size=(4, 4, 4), size_range=(1, 2), net_width=8, net_depth=2)
         >>> make_network(make_env(cfg), cfg).config
-        NetConfig(width=8, depth=2, shared_trunk=True, value_tanh=False)
+        NetConfig(width=8, depth=2, shared_trunk=True, value_tanh=False, value_head='linear', mask_planes=False)
     """
     config = NetConfig(width=cfg.net_width, depth=cfg.net_depth, shared_trunk=cfg.shared_trunk,
                        value_tanh=False)
@@ -263,6 +263,26 @@ class EpisodeWindow:
 
 
 # ----------------------------------------------------------------------------- algorithm
+#: the entries of a network file that describe how it was made (no weights)
+RECORD_KEYS = ("algorithm", "frames", "updates", "config", "train_seconds", "iterations", "earlier")
+
+
+def network_record(path: str | os.PathLike) -> dict[str, Any]:
+    """How the network file at ``path`` was made: its run's config, frames, updates, time
+    and, when that run started from another network, that one's record as ``earlier``.
+
+    Examples:
+        >>> import tempfile, os
+        >>> from rlpack.models import EnvShape, PackingNet, save_checkpoint
+        >>> p = save_checkpoint(os.path.join(tempfile.mkdtemp(), "net.pt"),
+        ...                     PackingNet(EnvShape((4, 4, 4)), "tiny"), frames=12, train_seconds=3.5)
+        >>> network_record(p)
+        {'frames': 12, 'train_seconds': 3.5}
+    """
+    data = load_checkpoint(path)
+    return {k: data[k] for k in RECORD_KEYS if k in data}
+
+
 class NetworkAlgorithm(Algorithm):
     """What every network-trained algorithm shares: held-out evaluation, export, frames.
 
@@ -287,9 +307,16 @@ class NetworkAlgorithm(Algorithm):
         return {"utilization": summary["mean"]["utilization"],
                 "packed_items": summary["mean"]["packed_items"], "time_s": result.wall_time}
 
+    #: the start network's own record (:func:`network_record`) when the run began from
+    #: another network file (``init_network``); exported networks carry it as ``earlier``
+    start_record: dict[str, Any] | None = None
+
     def export_network(self, path: pathlib.Path, **extra: Any) -> None:
         """Write the network (:func:`rlpack.models.save_checkpoint`; ``load_network`` reads it)
-        with the ``extra`` entries."""
+        with the ``extra`` entries, and the start network's record as ``earlier`` (so a
+        network file keeps its whole lineage: each run's config, frames and time)."""
+        if self.start_record is not None:
+            extra.setdefault("earlier", self.start_record)
         save_checkpoint(path, self.scored_network(), algorithm=self.name, frames=self.frames_done,
                         updates=self.updates, config=_plain(dataclasses.asdict(self.cfg)), **extra)
 
