@@ -110,3 +110,32 @@ def test_model_free_networks_take_the_cpu_layout():
     assert net.compute_dtype is None and net.channels_last
     assert all(p.is_contiguous(memory_format=torch.channels_last)
                for p in net.policy_trunk.parameters() if p.dim() == 4)
+
+
+def test_cpu_bf16_flags_are_the_bf16_units_the_cpu_reports(monkeypatch):
+    monkeypatch.setattr(precision, "_cpu_flags", lambda: frozenset({"avx2", "avx512_bf16", "sse"}))
+    assert precision.cpu_bf16_flags() == {"avx512_bf16"}
+
+
+def test_the_profile_splits_all_of_its_time_among_owners():
+    import cProfile
+    import pstats
+
+    from rlpack.bench.profile import OWNERS, time_by_owner, top_functions
+
+    net, (hm, buf) = _net(), _inputs()
+    env = make_env(AlphaBPPConfig(bin_size=(4, 4, 4), buffer_size=1, rotations=0), num_envs=2)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    net(hm, buf)[0].sum().backward()
+    env.rollout(3)
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    owners = time_by_owner(stats)
+    assert set(owners) <= {owner for owner, _ in OWNERS}
+    assert sum(owners.values()) == pytest.approx(sum(v[2] for v in stats.stats.values()))
+    for owner in ("network: convolutions", "network: backward pass (autograd engine)",
+                  "environment: step and feasibility masks", "torchrl and tensordict bookkeeping"):
+        assert owners.get(owner, 0) > 0, owner
+    top = top_functions(stats, n=3)
+    assert len(top) == 3 and top[0]["seconds"] >= top[-1]["seconds"]

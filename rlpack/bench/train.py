@@ -45,11 +45,26 @@ from rlpack.atomic import write_json
 from rlpack.bench.device import bench_device, device_info, synchronize
 from rlpack.evaluation import evaluate
 from rlpack.models import NetworkPolicy, bf16_is_fast, load_network, observation_keys
+from rlpack.models.precision import cpu_bf16_flags
 from rlpack.policies import make_policy
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 WIDTHS = (64, 128)
 PRECISIONS = ("float32", "bfloat16")
+
+
+def cpu_info() -> dict[str, object]:
+    """The CPU's model name and which bfloat16 units it reports (``/proc/cpuinfo``)."""
+    model = ""
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:  # not Linux
+        pass
+    return {"cpu_model": model or platform.processor(),
+            "cpu_bf16_flags": sorted(cpu_bf16_flags())}
 
 
 def bench_config(width: int, precision: str, **overrides) -> AlphaBPPConfig:
@@ -174,7 +189,7 @@ def main(argv: list[str] | None = None) -> None:
                       + (" --curve" if args.curve else ""),
            "bf16_is_fast_here": bf16_is_fast(device), "torch_threads": torch.get_num_threads(),
            "cpu_count": os.cpu_count(), "load_average": list(os.getloadavg()),
-           "machine": platform.machine(), "python": platform.python_version(),
+           "machine": platform.machine(), **cpu_info(), "python": platform.python_version(),
            "torch": torch.__version__, "results": rows, "speedup": speedups}
     if args.curve:
         out["curve"] = {"start": str(args.curve_start.relative_to(ROOT)

@@ -29,7 +29,7 @@ import pathlib
 
 import torch
 
-__all__ = ["PRECISIONS", "bf16_is_fast", "resolve_precision"]
+__all__ = ["PRECISIONS", "bf16_is_fast", "cpu_bf16_flags", "resolve_precision"]
 
 PRECISIONS = ("auto", "float32", "bfloat16")
 _CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
@@ -47,6 +47,11 @@ def _cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
+def cpu_bf16_flags() -> frozenset[str]:
+    """The bfloat16 units this CPU reports (of ``amx_bf16``, ``avx512_bf16``)."""
+    return _cpu_flags() & frozenset(_CPU_BF16_FLAGS)
+
+
 def bf16_is_fast(device: str | torch.device = "cpu") -> bool:
     """Whether bfloat16 convolutions beat float32 on ``device``.
 
@@ -55,7 +60,7 @@ def bf16_is_fast(device: str | torch.device = "cpu") -> bool:
     """
     device = torch.device(device)
     if device.type == "cpu":
-        return torch.backends.mkldnn.is_available() and bool(_cpu_flags() & set(_CPU_BF16_FLAGS))
+        return torch.backends.mkldnn.is_available() and bool(cpu_bf16_flags())
     if device.type == "cuda":
         return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
     return False
