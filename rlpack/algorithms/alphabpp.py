@@ -248,8 +248,9 @@ def make_network(env: PackingEnv, cfg: AlphaBPPConfig) -> PackingNet:
 
     Examples:
         >>> cfg = AlphaBPPConfig(bin_size=(4, 4, 4), size_range=(1, 2), net_width=8, net_depth=2)
-        >>> make_network(make_env(cfg, num_envs=1), cfg).config
-        NetConfig(width=8, depth=2, shared_trunk=False, value_tanh=True)
+        >>> net = make_network(make_env(cfg, num_envs=1), cfg)
+        >>> net.config.width, net.config.depth, net.config.shared_trunk, net.config.value_tanh
+        (8, 2, False, True)
     """
     config = NetConfig(width=cfg.net_width, depth=cfg.net_depth, shared_trunk=False, value_tanh=True,
                        mask_planes=cfg.net_mask_planes)
