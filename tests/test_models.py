@@ -302,8 +302,6 @@ def test_default_value_head_is_the_linear_one_and_committed_networks_load():
 
     root = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results"
     for path in sorted(root.rglob("*.pt")):
-        if "resume" in path.relative_to(root).parts:
-            continue  # a run's resume bundle (tests/test_training.py), not a network file
         net = load_network(path)  # unchanged: no value_head entry means "linear"
         assert net.config.value_head == "linear"
         W, L, _ = net.shape.bin_size

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from rlpack.training import CommonConfig, load_checkpoint, parse_config, read_metric, save_checkpoint
-from rlpack.training.loop import Algorithm, check_resume_config, train
+from rlpack.training.loop import Algorithm, train
 
 
 @dataclass
@@ -314,15 +314,3 @@ def test_train_recipe_run_dir_that_is_a_file_fails_before_any_work(tmp_path):
     (tmp_path / "run").write_text("x")
     with pytest.raises(FileExistsError, match="--run-dir .*is an existing file"):
         main(["--algo", "ppo", "--run-dir", str(tmp_path / "run"), "--wandb", "disabled"])
-
-
-def test_committed_resume_bundles_resume_with_their_own_config():
-    """A resume bundle under docs/results/networks/resume/ (a run that a later session goes
-    on with ``--resume``) holds a training checkpoint its own config.json may resume."""
-    root = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "networks" / "resume"
-    for run in sorted(p for p in root.glob("*") if p.is_dir()):
-        state = load_checkpoint(run / "checkpoint.pt")
-        config = json.loads((run / "config.json").read_text())
-        check_resume_config(state, state["algorithm"], config, run / "checkpoint.pt")
-        assert (run / "csv").is_dir() and set(state["csv_sizes"]) <= {
-            str(p.relative_to(run)) for p in run.rglob("*.csv")}
