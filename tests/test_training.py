@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -16,7 +17,8 @@ import pytest
 import torch
 
 from rlpack.training import CommonConfig, load_checkpoint, parse_config, read_metric, save_checkpoint
-from rlpack.training.loop import Algorithm, train
+from rlpack.training.bundle import MAX_FILE_BYTES, pack_bundle, read_bundle_checkpoint, unpack_bundle
+from rlpack.training.loop import Algorithm, check_resume_config, train
 
 
 @dataclass
@@ -76,6 +78,14 @@ def test_config_flags_and_yaml(tmp_path):
     yaml_file.write_text("not_a_field: 1\n")
     with pytest.raises(ValueError, match="not_a_field"):
         parse_config(_Cfg, ["--config", str(yaml_file)])
+
+
+def test_a_runs_config_json_is_a_config_file(tmp_path):
+    """A run folder's config.json (JSON writes 2e-05, which YAML 1.1 reads as a string)."""
+    cfg = _Cfg(lr=2e-05, bin_size=(6, 8, 5))
+    (tmp_path / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
+    again = parse_config(_Cfg, ["--config", str(tmp_path / "config.json"), "--resume"])
+    assert (again.lr, again.bin_size, again.resume) == (2e-05, (6, 8, 5), True)
 
 
 def test_checkpoint_errors(tmp_path):
@@ -314,3 +324,58 @@ def test_train_recipe_run_dir_that_is_a_file_fails_before_any_work(tmp_path):
     (tmp_path / "run").write_text("x")
     with pytest.raises(FileExistsError, match="--run-dir .*is an existing file"):
         main(["--algo", "ppo", "--run-dir", str(tmp_path / "run"), "--wandb", "disabled"])
+
+
+def test_a_resume_bundle_goes_on_as_the_run_would_have(tmp_path):
+    """Pack a run, unpack it elsewhere, resume both: the same iterations, weights and logs."""
+    cfg = _Cfg(run_dir=str(tmp_path / "run"), iterations=4, checkpoint_every=2, eval_every=2,
+               wandb="disabled", progress=False)
+    train(_Counter(cfg), cfg)
+    bundle = pack_bundle(tmp_path / "run", tmp_path / "bundle")
+    assert (bundle / "checkpoint.pt.gz").is_file() and not (bundle / "checkpoint.pt").exists()
+    assert read_bundle_checkpoint(bundle)["iteration"] == 4
+    unpack_bundle(bundle, tmp_path / "again")
+    with pytest.raises(FileExistsError, match="overwrite a run"):
+        unpack_bundle(bundle, tmp_path / "again")
+    finals = []
+    for name in ("run", "again"):
+        cfg.run_dir, cfg.resume, cfg.iterations = str(tmp_path / name), True, 6
+        torch.manual_seed(0)
+        algo = _Counter(cfg)
+        train(algo, cfg)
+        finals.append((float(algo.w), algo.steps, (tmp_path / name / "csv").exists()))
+    assert finals[0] == finals[1] and finals[0][1] == 6
+
+
+def test_a_bundle_over_the_file_limit_is_refused_before_any_write(tmp_path):
+    cfg = _Cfg(run_dir=str(tmp_path / "run"), iterations=2, checkpoint_every=2, eval_every=0,
+               wandb="disabled", progress=False)
+    train(_Counter(cfg), cfg)
+    with pytest.raises(ValueError, match=r"checkpoint.pt.gz \(.*MiB\).*nothing written"):
+        pack_bundle(tmp_path / "run", tmp_path / "bundle", max_file_bytes=64)
+    assert not (tmp_path / "bundle").exists()
+    with pytest.raises(FileNotFoundError, match="no resume bundle"):
+        unpack_bundle(tmp_path / "bundle", tmp_path / "again")
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        pack_bundle(tmp_path / "nothing", tmp_path / "bundle")
+
+
+def test_committed_resume_bundles_resume_with_their_own_config():
+    """Each bundle under docs/results/networks/resume/ (a run a later session goes on with
+    ``--resume``) holds a checkpoint its own config.json may resume, its CSV logs, and no
+    file over the repository's limit."""
+    root = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "networks" / "resume"
+    for bundle in sorted(p for p in root.glob("*") if p.is_dir()):
+        state = read_bundle_checkpoint(bundle)
+        config = json.loads((bundle / "config.json").read_text())
+        check_resume_config(state, state["algorithm"], config, bundle / "checkpoint.pt.gz")
+        assert set(state["csv_sizes"]) <= {p.relative_to(bundle).as_posix() for p in bundle.rglob("*.csv")}
+        assert all(p.stat().st_size <= MAX_FILE_BYTES for p in bundle.rglob("*") if p.is_file())
+
+
+def test_bundle_docstring_example():
+    import doctest
+
+    from rlpack.training import bundle
+
+    assert doctest.testmod(bundle).failed == 0

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import pathlib
 import types
 import typing
@@ -119,7 +120,8 @@ def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hint: Any)
 def build_parser(cls: type, parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     """An ``ArgumentParser`` with one flag per field of dataclass ``cls``."""
     parser = parser or argparse.ArgumentParser(description=(cls.__doc__ or "").splitlines()[0])
-    parser.add_argument("--config", type=pathlib.Path, default=None, help="YAML file of field values")
+    parser.add_argument("--config", type=pathlib.Path, default=None,
+                        help="YAML file of field values (or a run's config.json)")
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         _add_field(parser, f, hints[f.name])
@@ -130,9 +132,13 @@ def config_from_args(cls: type[C], args: argparse.Namespace) -> C:
     """Build ``cls`` from parsed args: defaults < ``--config`` YAML < explicit flags."""
     values: dict[str, Any] = {}
     if getattr(args, "config", None) is not None:
-        import yaml  # pyyaml: a dependency of wandb, also listed in ours
+        text = pathlib.Path(args.config).read_text()
+        if str(args.config).endswith(".json"):  # a run's config.json (YAML 1.1 reads 2e-05 as a string)
+            loaded = json.loads(text)
+        else:
+            import yaml  # pyyaml: a dependency of wandb, also listed in ours
 
-        loaded = yaml.safe_load(pathlib.Path(args.config).read_text()) or {}
+            loaded = yaml.safe_load(text) or {}
         if not isinstance(loaded, dict):
             raise ValueError(f"{args.config}: expected a mapping of config fields, got {type(loaded).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
