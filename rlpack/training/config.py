@@ -3,7 +3,8 @@
 A recipe declares its config as a dataclass (defaults visible at the top of the
 file), and :func:`parse_config` turns each field into ``--field-name`` (booleans
 get ``--flag / --no-flag``; tuples take several values). ``--config FILE.yaml``
-loads values first; flags given on the command line win.
+(or a run folder's ``config.json``, to go on with ``--resume``) loads values first; flags
+given on the command line win.
 
 Examples:
     >>> from dataclasses import dataclass
