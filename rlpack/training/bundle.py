@@ -32,14 +32,13 @@ Examples:
 from __future__ import annotations
 
 import gzip
-import io
 import os
 import pathlib
 from typing import Any
 
 from rlpack.atomic import write_bytes
 
-from .checkpoint import load_checkpoint, safe_load
+from .checkpoint import load_checkpoint
 
 #: the largest file a bundle may hold (the repository's limit for one tracked file)
 MAX_FILE_BYTES = 5 * 2**20
@@ -88,22 +87,16 @@ def pack_bundle(run_dir: str | os.PathLike, bundle_dir: str | os.PathLike,
 
 
 def read_bundle_checkpoint(bundle_dir: str | os.PathLike) -> dict[str, Any]:
-    """The training checkpoint a bundle holds, read with ``weights_only=True``.
+    """The training checkpoint a bundle holds (``load_checkpoint`` reads it gzip-compressed).
 
     Raises:
         FileNotFoundError: the bundle has no ``checkpoint.pt.gz``.
-        ValueError: it is not a gzip-compressed rlpack checkpoint.
+        ValueError: it is not a readable rlpack checkpoint.
     """
     path = pathlib.Path(bundle_dir) / PACKED_CHECKPOINT
     if not path.is_file():
         raise FileNotFoundError(f"no resume bundle at {bundle_dir}: {path} is missing")
-    try:
-        state = safe_load(io.BytesIO(gzip.decompress(path.read_bytes())))
-    except Exception as exc:  # noqa: BLE001 - a corrupt or foreign file
-        raise ValueError(f"{path} is not a packed rlpack checkpoint ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(state, dict):
-        raise ValueError(f"{path} is not an rlpack checkpoint (holds a {type(state).__name__}, not a dict)")
-    return state
+    return load_checkpoint(path)
 
 
 def unpack_bundle(bundle_dir: str | os.PathLike, run_dir: str | os.PathLike) -> pathlib.Path:

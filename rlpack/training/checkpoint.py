@@ -17,6 +17,8 @@ Examples:
 
 from __future__ import annotations
 
+import gzip
+import io
 import os
 import pathlib
 import random
@@ -26,6 +28,8 @@ import numpy as np
 import torch
 
 from rlpack.atomic import torch_save
+
+GZIP_MAGIC = b"\x1f\x8b"  # the first two bytes of a gzip file
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> None:
@@ -49,7 +53,7 @@ def _safe_globals() -> list:
     return allowed
 
 
-def safe_load(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> Any:
+def safe_load(path: str | os.PathLike | io.BytesIO, map_location: str | torch.device = "cpu") -> Any:
     """``torch.load(path, weights_only=True)`` with :func:`_safe_globals` allowed: a file
     that would run code (any other pickled global) is refused, never executed."""
     with torch.serialization.safe_globals(_safe_globals()):
@@ -57,7 +61,8 @@ def safe_load(path: str | os.PathLike, map_location: str | torch.device = "cpu")
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save_checkpoint`, with ``weights_only=True``.
+    """Read a checkpoint written by :func:`save_checkpoint`, with ``weights_only=True``
+    (gzip-compressed too, as a resume bundle holds it: ``rlpack.training.bundle``).
 
     Raises:
         FileNotFoundError: naming the path, when it does not exist.
@@ -68,7 +73,10 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     try:
-        state = safe_load(path, map_location)
+        with open(path, "rb") as f:
+            packed = f.read(2) == GZIP_MAGIC  # a resume bundle's checkpoint.pt.gz
+        source = io.BytesIO(gzip.decompress(path.read_bytes())) if packed else path
+        state = safe_load(source, map_location)
     except Exception as exc:  # noqa: BLE001 - any unpickling error means a corrupt or foreign file
         reason = (str(exc).splitlines() or [""])[0]
         raise ValueError(f"{path} is not a readable rlpack checkpoint ({type(exc).__name__}: {reason}); "
