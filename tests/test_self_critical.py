@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -157,7 +158,8 @@ def test_fit_policy_lr_decay_and_rl_config_errors():
     with pytest.raises(ValueError, match="lr_decay"):
         fit_policy(_net(), None, epochs=1, lr_decay=0.0)
     for field, value in [("rl_sequences", 0), ("rl_samples", 0), ("rl_lr", 0.0),
-                         ("rl_iterations", -1), ("pretrain_lr_decay", 1.5), ("rl_average", 1.0)]:
+                         ("rl_iterations", -1), ("pretrain_lr_decay", 1.5), ("rl_average", 1.0),
+                         ("rl_lr_step", 0), ("rl_lr_gamma", 0.0), ("rl_lr_gamma", 1.5)]:
         with pytest.raises(ValueError, match=field):
             AlphaBPPConfig(**{**TINY, field: value})
     assert math.isclose(AlphaBPPConfig().rl_lr, 2e-5)
@@ -186,6 +188,22 @@ def test_a_batch_of_zero_advantages_still_gives_a_zero_gradient_for_the_optimise
     batch.set("advantage", torch.zeros_like(batch["advantage"]))
     self_critical_loss(net, batch, episodes=4).backward()
     assert all(p.grad is not None and not p.grad.any() for p in net.policy_parameters())
+
+
+def test_rl_step_decays_with_the_update_count_and_a_restored_run_keeps_the_schedule():
+    cfg = AlphaBPPConfig(**{**TINY, "rl_iterations": 5, "rl_lr": 1e-3, "rl_lr_step": 2,
+                            "rl_lr_gamma": 0.5})
+    run = AlphaBPP(cfg)
+    steps = [run.iteration(i)["rl/lr"] for i in range(3)]
+    assert steps == pytest.approx([1e-3, 1e-3, 5e-4])
+    again = AlphaBPP(cfg)  # (a copy: optimizer state dicts hold the live moment tensors)
+    again.load_state_dict(copy.deepcopy(run.state_dict()))
+    assert again.rl_lr() == run.rl_lr() == pytest.approx(5e-4)  # update 3 of 5
+    assert again.iteration(3)["rl/lr"] == run.iteration(3)["rl/lr"]
+    assert all(torch.equal(a, b) for a, b in zip(_policy_weights(again.net), _policy_weights(run.net)))
+    assert run.iteration(4)["rl/lr"] == pytest.approx(2.5e-4)
+    for a in (run, again):
+        a.close()
 
 
 def _policy_weights(net):

@@ -175,6 +175,10 @@ class AlphaBPPConfig(CommonConfig):
     rl_sequences: int = 32  # training sequences per update, each played greedily once and
     rl_samples: int = 4  # ... this many times sampling the policy
     rl_lr: float = 2e-5  # Adam, policy parameters only
+    # the RL stage's step is rl_lr * rl_lr_gamma ** (updates done // rl_lr_step): a function
+    # of the update count, so a resumed run (or one whose config changes it) keeps the schedule
+    rl_lr_step: int = 1000
+    rl_lr_gamma: float = 1.0  # 1 = a constant step
     # what a sampled return is scored against: "greedy" (the sequence's greedy return, the
     # seed paper's baseline) or "samples" (the mean of its other samples; rl_samples >= 2)
     rl_baseline: str = "greedy"
@@ -226,6 +230,8 @@ class AlphaBPPConfig(CommonConfig):
             ("rl_sequences", ">= 1", self.rl_sequences >= 1),
             ("rl_samples", ">= 1", self.rl_samples >= 1),
             ("rl_lr", "> 0", self.rl_lr > 0),
+            ("rl_lr_step", ">= 1", self.rl_lr_step >= 1),
+            ("rl_lr_gamma", "in (0, 1]", 0 < self.rl_lr_gamma <= 1),
             ("rl_baseline", f"in {BASELINES} ('samples': rl_samples >= 2)",
              self.rl_baseline == "greedy" or (self.rl_baseline in BASELINES and self.rl_samples >= 2)),
             ("rl_average", "in [0, 1)", 0 <= self.rl_average < 1),
@@ -477,6 +483,8 @@ class AlphaBPP(NetworkAlgorithm):
         loss = self_critical_loss(self.net, batch, cfg.rl_sequences * cfg.rl_samples)
         self.rl_optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        for group in self.rl_optimizer.param_groups:
+            group["lr"] = self.rl_lr()
         self.rl_optimizer.step()
         self.rl_done += 1
         if self.rl_average is not None:
@@ -488,8 +496,15 @@ class AlphaBPP(NetworkAlgorithm):
         if self.rl_done == cfg.rl_iterations and cfg.collector != "local":
             self.collector.update_policy_weights_()
         metrics.update({"rl/loss": float(loss.detach()), "rl/iterations": float(self.rl_done),
+                        "rl/lr": self.rl_optimizer.param_groups[0]["lr"],
                         "time/rl_s": time.perf_counter() - t0})
         return metrics
+
+    def rl_lr(self) -> float:
+        """The RL stage's Adam step for its next update (``rl_lr``, decayed by ``rl_lr_gamma``
+        every ``rl_lr_step`` updates done)."""
+        cfg = self.cfg
+        return cfg.rl_lr * cfg.rl_lr_gamma ** (self.rl_done // cfg.rl_lr_step)
 
     def _rl_sequences(self) -> list[Tensor]:
         cfg, n = self.cfg, self.cfg.rl_sequences

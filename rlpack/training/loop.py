@@ -54,6 +54,7 @@ MAY_CHANGE_ON_RESUME = frozenset({
     "iterations", "resume", "progress", "wandb", "run_dir", "checkpoint_every", "eval_every",
     "device", "threads", "workers", "ray_address",
     "rl_average",  # alphabpp: which weights are scored and exported; no update changes
+    "rl_lr", "rl_lr_step", "rl_lr_gamma",  # alphabpp: the RL stage's step from here on
 })
 _TEMP_FILE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")  # rlpack.atomic's temporary files
 
