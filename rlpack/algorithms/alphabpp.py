@@ -566,7 +566,12 @@ class AlphaBPP(NetworkAlgorithm):
         return due
 
     def state_dict(self) -> dict[str, Any]:
-        """Network, optimizer, schedule, replay, pending steps, collector rows, streams, counters."""
+        """Network, optimizer, schedule, replay, pending steps, collector rows, streams, counters.
+
+        The network's tensors are copies; the rest (optimizer moments, replay storage, the
+        average) are the live tensors, as torch's own ``state_dict`` gives them: save the
+        result (the training loop does) or ``copy.deepcopy`` it before training on.
+        """
         state = {
             "network": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
             "optimizer": self.optimizer.state_dict(),
