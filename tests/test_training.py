@@ -326,13 +326,19 @@ def test_train_recipe_run_dir_that_is_a_file_fails_before_any_work(tmp_path):
         main(["--algo", "ppo", "--run-dir", str(tmp_path / "run"), "--wandb", "disabled"])
 
 
-def test_a_resume_bundle_goes_on_as_the_run_would_have(tmp_path):
-    """Pack a run, unpack it elsewhere, resume both: the same iterations, weights and logs."""
+@pytest.mark.parametrize("limit", [MAX_FILE_BYTES, 4096])
+def test_a_resume_bundle_goes_on_as_the_run_would_have(tmp_path, limit):
+    """Pack a run, unpack it elsewhere, resume both: the same iterations, weights and logs
+    (at 4 KiB a file the ~11 KiB packed checkpoint is cut into three parts)."""
     cfg = _Cfg(run_dir=str(tmp_path / "run"), iterations=4, checkpoint_every=2, eval_every=2,
                wandb="disabled", progress=False)
     train(_Counter(cfg), cfg)
-    bundle = pack_bundle(tmp_path / "run", tmp_path / "bundle")
-    assert (bundle / "checkpoint.pt.gz").is_file() and not (bundle / "checkpoint.pt").exists()
+    bundle = pack_bundle(tmp_path / "run", tmp_path / "bundle", max_file_bytes=limit)
+    parts = sorted(p.name for p in bundle.glob("checkpoint.pt.gz*"))
+    assert parts == (["checkpoint.pt.gz"] if limit == MAX_FILE_BYTES else
+                     ["checkpoint.pt.gz.000", "checkpoint.pt.gz.001", "checkpoint.pt.gz.002"])
+    assert all(p.stat().st_size <= limit for p in bundle.rglob("*") if p.is_file())
+    assert not (bundle / "checkpoint.pt").exists()
     assert read_bundle_checkpoint(bundle)["iteration"] == 4
     unpack_bundle(bundle, tmp_path / "again")
     with pytest.raises(FileExistsError, match="overwrite a run"):
@@ -351,13 +357,27 @@ def test_a_bundle_over_the_file_limit_is_refused_before_any_write(tmp_path):
     cfg = _Cfg(run_dir=str(tmp_path / "run"), iterations=2, checkpoint_every=2, eval_every=0,
                wandb="disabled", progress=False)
     train(_Counter(cfg), cfg)
-    with pytest.raises(ValueError, match=r"checkpoint.pt.gz \(.*MiB\).*nothing written"):
-        pack_bundle(tmp_path / "run", tmp_path / "bundle", max_file_bytes=64)
+    with pytest.raises(ValueError, match=r"config.json \(.*MiB\).*nothing written"):
+        pack_bundle(tmp_path / "run", tmp_path / "bundle", max_file_bytes=256)  # config: ~0.5 KiB
     assert not (tmp_path / "bundle").exists()
     with pytest.raises(FileNotFoundError, match="no resume bundle"):
         unpack_bundle(tmp_path / "bundle", tmp_path / "again")
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         pack_bundle(tmp_path / "nothing", tmp_path / "bundle")
+
+
+def test_a_bundle_missing_a_checkpoint_part_is_refused_naming_it(tmp_path):
+    cfg = _Cfg(run_dir=str(tmp_path / "run"), iterations=2, checkpoint_every=2, eval_every=0,
+               wandb="disabled", progress=False)
+    train(_Counter(cfg), cfg)
+    bundle = pack_bundle(tmp_path / "run", tmp_path / "bundle", max_file_bytes=4096)
+    (bundle / "checkpoint.pt.gz.001").unlink()
+    with pytest.raises(ValueError, match=r"missing checkpoint.pt.gz.001"):
+        unpack_bundle(bundle, tmp_path / "again")
+    assert not (tmp_path / "again").exists()
+    (bundle / "checkpoint.pt.gz.002").rename(bundle / "checkpoint.pt.gz.001")  # a short join
+    with pytest.raises(ValueError, match="not a readable rlpack checkpoint"):
+        read_bundle_checkpoint(bundle)
 
 
 def test_committed_resume_bundles_resume_with_their_own_config():

@@ -22,7 +22,7 @@ import io
 import os
 import pathlib
 import random
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -72,18 +72,38 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
+    with open(path, "rb") as f:
+        packed = f.read(2) == GZIP_MAGIC
+    if packed:
+        return checkpoint_from_bytes(path.read_bytes(), str(path), map_location)
+    return _checked(lambda: safe_load(path, map_location), str(path))
+
+
+def checkpoint_from_bytes(data: bytes, name: str, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """:func:`load_checkpoint` of a checkpoint's bytes, raw or gzip-compressed (a resume
+    bundle's); ``name`` says where they came from in an error.
+
+    Raises:
+        ValueError: the bytes are not a readable checkpoint (as :func:`load_checkpoint`).
+    """
+    def load() -> Any:
+        raw = gzip.decompress(data) if data[:2] == GZIP_MAGIC else data
+        return safe_load(io.BytesIO(raw), map_location)
+
+    return _checked(load, name)
+
+
+def _checked(load: Callable[[], Any], name: str) -> dict[str, Any]:
+    """``load()``, any failure (or a non-dict) reported as a ValueError naming ``name``."""
     try:
-        with open(path, "rb") as f:
-            packed = f.read(2) == GZIP_MAGIC  # a resume bundle's checkpoint.pt.gz
-        source = io.BytesIO(gzip.decompress(path.read_bytes())) if packed else path
-        state = safe_load(source, map_location)
+        state = load()
     except Exception as exc:  # noqa: BLE001 - any unpickling error means a corrupt or foreign file
         reason = (str(exc).splitlines() or [""])[0]
-        raise ValueError(f"{path} is not a readable rlpack checkpoint ({type(exc).__name__}: {reason}); "
+        raise ValueError(f"{name} is not a readable rlpack checkpoint ({type(exc).__name__}: {reason}); "
                          f"it is loaded with weights_only=True, so it may hold only tensors, numbers, "
                          f"strings and containers of them") from exc
     if not isinstance(state, dict):
-        raise ValueError(f"{path} is not an rlpack checkpoint (holds a {type(state).__name__}, not a dict)")
+        raise ValueError(f"{name} is not an rlpack checkpoint (holds a {type(state).__name__}, not a dict)")
     return state
 
 
