@@ -353,17 +353,25 @@ def test_a_resume_bundle_goes_on_as_the_run_would_have(tmp_path, limit):
     assert finals[0] == finals[1] and finals[0][1] == 6
 
 
-def test_a_bundle_over_the_file_limit_is_refused_before_any_write(tmp_path):
+def test_every_bundle_file_over_the_limit_goes_in_parts_and_unpacks_whole(tmp_path):
     cfg = _Cfg(run_dir=str(tmp_path / "run"), iterations=2, checkpoint_every=2, eval_every=0,
                wandb="disabled", progress=False)
     train(_Counter(cfg), cfg)
-    with pytest.raises(ValueError, match=r"config.json \(.*MiB\).*nothing written"):
-        pack_bundle(tmp_path / "run", tmp_path / "bundle", max_file_bytes=256)  # config: ~0.5 KiB
-    assert not (tmp_path / "bundle").exists()
+    bundle = pack_bundle(tmp_path / "run", tmp_path / "bundle", max_file_bytes=256)
+    assert all(p.stat().st_size <= 256 for p in bundle.rglob("*") if p.is_file())
+    assert (bundle / "config.json.000").is_file() and not (bundle / "config.json").exists()
+    again = unpack_bundle(bundle, tmp_path / "again")
+    for name in ["checkpoint.pt", "config.json", *(p.relative_to(tmp_path / "run").as_posix()
+                                                   for p in (tmp_path / "run" / "csv").rglob("*.csv"))]:
+        assert (again / name).read_bytes() == (tmp_path / "run" / name).read_bytes(), name
     with pytest.raises(FileNotFoundError, match="no resume bundle"):
-        unpack_bundle(tmp_path / "bundle", tmp_path / "again")
+        unpack_bundle(tmp_path / "nothing", tmp_path / "third")
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
-        pack_bundle(tmp_path / "nothing", tmp_path / "bundle")
+        pack_bundle(tmp_path / "nothing", tmp_path / "bundle2")
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable rlpack checkpoint"):
+        pack_bundle(tmp_path / "run", tmp_path / "bundle3")
+    assert not (tmp_path / "bundle3").exists()
 
 
 def test_a_bundle_missing_a_checkpoint_part_is_refused_naming_it(tmp_path):

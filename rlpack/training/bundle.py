@@ -6,17 +6,16 @@ A run that should go on commits its bundle: the files ``--resume`` needs, nothin
 * ``checkpoint.pt.gz``: the loop's ``checkpoint.pt``, gzip-compressed. Lossless, so the
   resumed run is the run that would have gone on (a one-thread run repeats exactly). A
   64x6 cell's checkpoint (network, Adam moments, RL average, an empty prioritized
-  replay's segment trees) is 6.5 MB raw and about 4 MiB packed. A packed checkpoint over
-  the size limit (the paper's 128x6 net: about 20 MiB) is cut into numbered parts
-  ``checkpoint.pt.gz.000``, ``.001``, ... that unpacking joins again;
+  replay's segment trees) is 6.5 MB raw and about 4 MiB packed;
 * ``config.json``, the run's config (the loop checks a resumed config against it);
 * ``csv/``, the run's CSV logs (the curves go on in the same files);
 * ``network_best.pt``, the network at the run's best held-out score (the checkpoint keeps
   that score, so a resumed run replaces the file only when beaten).
 
 The run's wandb folder and ``network.pt`` (rewritten at the next checkpoint) stay out.
-Every file is checked against a size limit (the repository's 5 MiB a file) before any
-is written, and written atomically.
+A file over the size limit (the repository's 5 MiB a file; the paper's 128x6 net is 6 MB
+alone, its packed checkpoint about 17 MiB) is written as numbered parts ``NAME.000``,
+``NAME.001``, ... that unpacking joins again. Every file is written atomically.
 
 Examples:
     >>> import tempfile, pathlib
@@ -36,6 +35,7 @@ from __future__ import annotations
 import gzip
 import os
 import pathlib
+import re
 from typing import Any
 
 from rlpack.atomic import write_bytes
@@ -44,24 +44,25 @@ from .checkpoint import checkpoint_from_bytes
 
 #: the largest file a bundle may hold (the repository's limit for one tracked file)
 MAX_FILE_BYTES = 5 * 2**20
-#: the packed checkpoint's name inside a bundle (its parts add ``.000``, ``.001``, ...)
+#: the packed checkpoint's name inside a bundle
 PACKED_CHECKPOINT = "checkpoint.pt.gz"
+_PART = re.compile(r"^(?P<name>.+)\.(?P<index>[0-9]{3})$")  # NAME.000, NAME.001, ...
 
 
-def _part_name(index: int) -> str:
-    return f"{PACKED_CHECKPOINT}.{index:03d}"
+def _split(name: str, data: bytes, max_file_bytes: int) -> dict[str, bytes]:
+    """One bundle file as itself, or cut into parts ``NAME.000``, ... of at most ``max_file_bytes``."""
+    if len(data) <= max_file_bytes:
+        return {name: data}
+    starts = range(0, len(data), max_file_bytes)
+    if len(starts) > 1000:
+        raise ValueError(f"{name} ({len(data) / 2**20:.1f} MiB) would need over 1000 parts of "
+                         f"{max_file_bytes} bytes; nothing written")
+    return {f"{name}.{i:03d}": data[start:start + max_file_bytes] for i, start in enumerate(starts)}
 
 
-def _packed_checkpoint(packed: bytes, max_file_bytes: int) -> dict[str, bytes]:
-    """The packed checkpoint as one file, or cut into parts of at most ``max_file_bytes``."""
-    if len(packed) <= max_file_bytes:
-        return {PACKED_CHECKPOINT: packed}
-    return {_part_name(i): packed[start:start + max_file_bytes]
-            for i, start in enumerate(range(0, len(packed), max_file_bytes))}
-
-
-def _bundle_files(run_dir: pathlib.Path, max_file_bytes: int) -> dict[str, bytes]:
-    """The bundle's files (relative path -> bytes) for ``run_dir``; see the module docstring."""
+def _bundle_files(run_dir: pathlib.Path) -> dict[str, bytes]:
+    """The bundle's files (relative path -> bytes, before any is cut into parts) for
+    ``run_dir``; see the module docstring."""
     checkpoint = run_dir / "checkpoint.pt"
     if not checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
@@ -70,63 +71,73 @@ def _bundle_files(run_dir: pathlib.Path, max_file_bytes: int) -> dict[str, bytes
     config = run_dir / "config.json"
     if not config.is_file():
         raise FileNotFoundError(f"{run_dir} has no config.json: not a training run folder")
-    packed = gzip.compress(raw, compresslevel=6, mtime=0)
-    files = {**_packed_checkpoint(packed, max_file_bytes), "config.json": config.read_bytes()}
+    files = {PACKED_CHECKPOINT: gzip.compress(raw, compresslevel=6, mtime=0),
+             "config.json": config.read_bytes()}
     if (run_dir / "network_best.pt").is_file():
         files["network_best.pt"] = (run_dir / "network_best.pt").read_bytes()
     for path in sorted((run_dir / "csv").rglob("*.csv")):
-        files[str(path.relative_to(run_dir))] = path.read_bytes()
+        files[path.relative_to(run_dir).as_posix()] = path.read_bytes()
     return files
 
 
 def pack_bundle(run_dir: str | os.PathLike, bundle_dir: str | os.PathLike,
                 max_file_bytes: int = MAX_FILE_BYTES) -> pathlib.Path:
-    """Write ``run_dir``'s resume bundle to ``bundle_dir`` (see the module docstring).
+    """Write ``run_dir``'s resume bundle to ``bundle_dir`` (see the module docstring);
+    a file over ``max_file_bytes`` is written as numbered parts ``NAME.000``, ``NAME.001``, ...
 
     Returns:
         ``bundle_dir``.
 
     Raises:
         FileNotFoundError: ``run_dir`` has no ``checkpoint.pt`` or ``config.json``.
-        ValueError: the checkpoint does not load, or a bundle file other than the
-            checkpoint's parts would be over ``max_file_bytes`` (nothing is written then).
+        ValueError: the checkpoint does not load (nothing is written then).
     """
     run_dir, bundle_dir = pathlib.Path(run_dir), pathlib.Path(bundle_dir)
-    files = _bundle_files(run_dir, max_file_bytes)
-    over = {name: len(data) for name, data in files.items() if len(data) > max_file_bytes}
-    if over:
-        listed = ", ".join(f"{name} ({size / 2**20:.2f} MiB)" for name, size in over.items())
-        raise ValueError(f"the bundle of {run_dir} would hold files over {max_file_bytes / 2**20:.2f} "
-                         f"MiB: {listed}; nothing written")
+    if max_file_bytes < 1:
+        raise ValueError(f"max_file_bytes must be >= 1, got {max_file_bytes!r}")
+    files = {}
+    for name, data in _bundle_files(run_dir).items():
+        files.update(_split(name, data, max_file_bytes))
     for name, data in files.items():
         write_bytes(bundle_dir / name, data)
     return bundle_dir
 
 
-def _packed_bytes(bundle_dir: pathlib.Path) -> bytes:
-    """A bundle's packed checkpoint: its one file, or its parts joined in order.
+def _bundle_contents(bundle_dir: pathlib.Path) -> dict[str, list[pathlib.Path]]:
+    """A bundle's files by name: each the one path holding it, or its parts in order.
 
     Raises:
-        FileNotFoundError: the bundle has neither.
-        ValueError: its parts are not numbered ``000`` up without a gap.
+        FileNotFoundError: the bundle holds no packed checkpoint.
+        ValueError: a file's parts are not numbered ``000`` up without a gap.
     """
-    whole = bundle_dir / PACKED_CHECKPOINT
-    if whole.is_file():
-        return whole.read_bytes()
-    parts = sorted(bundle_dir.glob(f"{PACKED_CHECKPOINT}.[0-9][0-9][0-9]"))
-    if not parts:
-        raise FileNotFoundError(f"no resume bundle at {bundle_dir}: {whole} is missing")
-    expected = [_part_name(i) for i in range(len(parts))]
-    if [p.name for p in parts] != expected:
-        missing = sorted(set(expected) - {p.name for p in parts})
-        raise ValueError(f"{bundle_dir}: the checkpoint's parts are not complete "
-                         f"(missing {', '.join(missing) or 'a part before the last'})")
-    return b"".join(p.read_bytes() for p in parts)
+    groups: dict[str, dict[int, pathlib.Path]] = {}
+    for path in sorted(p for p in bundle_dir.rglob("*") if p.is_file()):
+        name = path.relative_to(bundle_dir).as_posix()
+        part = _PART.match(name)
+        if part:
+            groups.setdefault(part["name"], {})[int(part["index"])] = path
+        else:
+            groups.setdefault(name, {})[-1] = path
+    contents = {}
+    for name, paths in groups.items():
+        if -1 in paths:
+            if len(paths) > 1:
+                raise ValueError(f"{bundle_dir}: {name} is there whole and in parts; remove one")
+            contents[name] = [paths[-1]]
+            continue
+        missing = [f"{name}.{i:03d}" for i in range(max(paths) + 1) if i not in paths]
+        if missing:
+            raise ValueError(f"{bundle_dir}: the parts of {name} are not complete "
+                             f"(missing {', '.join(missing)})")
+        contents[name] = [paths[i] for i in sorted(paths)]
+    if PACKED_CHECKPOINT not in contents:
+        raise FileNotFoundError(f"no resume bundle at {bundle_dir}: "
+                                f"{bundle_dir / PACKED_CHECKPOINT} is missing")
+    return contents
 
 
-def _is_packed_checkpoint(name: str) -> bool:
-    stem, _, number = name.rpartition(".")
-    return name == PACKED_CHECKPOINT or (stem == PACKED_CHECKPOINT and number.isdigit())
+def _joined(paths: list[pathlib.Path]) -> bytes:
+    return b"".join(p.read_bytes() for p in paths)
 
 
 def read_bundle_checkpoint(bundle_dir: str | os.PathLike) -> dict[str, Any]:
@@ -137,7 +148,8 @@ def read_bundle_checkpoint(bundle_dir: str | os.PathLike) -> dict[str, Any]:
         ValueError: it is not a readable rlpack checkpoint, or a part is missing.
     """
     bundle_dir = pathlib.Path(bundle_dir)
-    return checkpoint_from_bytes(_packed_bytes(bundle_dir), str(bundle_dir / PACKED_CHECKPOINT))
+    packed = _joined(_bundle_contents(bundle_dir)[PACKED_CHECKPOINT])
+    return checkpoint_from_bytes(packed, str(bundle_dir / PACKED_CHECKPOINT))
 
 
 def unpack_bundle(bundle_dir: str | os.PathLike, run_dir: str | os.PathLike) -> pathlib.Path:
@@ -150,17 +162,17 @@ def unpack_bundle(bundle_dir: str | os.PathLike, run_dir: str | os.PathLike) -> 
         FileNotFoundError: no bundle at ``bundle_dir``.
         FileExistsError: ``run_dir`` already holds a ``checkpoint.pt`` (a run is never
             overwritten: choose another folder or move it away).
-        ValueError: the packed checkpoint does not load.
+        ValueError: the packed checkpoint does not load, or a file's parts are incomplete.
     """
     bundle_dir, run_dir = pathlib.Path(bundle_dir), pathlib.Path(run_dir)
     if (run_dir / "checkpoint.pt").exists():
         raise FileExistsError(f"{run_dir / 'checkpoint.pt'} exists: unpacking {bundle_dir} would "
                               f"overwrite a run; choose another run folder")
-    read_bundle_checkpoint(bundle_dir)  # refuse a missing or corrupt bundle before writing
-    for path in sorted(p for p in bundle_dir.rglob("*") if p.is_file()):
-        name = str(path.relative_to(bundle_dir))
-        if not _is_packed_checkpoint(name):
-            write_bytes(run_dir / name, path.read_bytes())
+    contents = _bundle_contents(bundle_dir)  # refuse a missing or incomplete bundle ...
+    read_bundle_checkpoint(bundle_dir)  # ... or a corrupt one, before writing
+    for name, paths in contents.items():
+        if name != PACKED_CHECKPOINT:
+            write_bytes(run_dir / name, _joined(paths))
     # the checkpoint last: a folder with a checkpoint.pt is a complete run
-    write_bytes(run_dir / "checkpoint.pt", gzip.decompress(_packed_bytes(bundle_dir)))
+    write_bytes(run_dir / "checkpoint.pt", gzip.decompress(_joined(contents[PACKED_CHECKPOINT])))
     return run_dir
