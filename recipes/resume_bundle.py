@@ -7,6 +7,10 @@ with the checkpoint gzip-compressed (lossless), each file under the repository's
     # -> docs/results/networks/resume/cut2_k1_b1_mask32/ (commit it)
     python recipes/resume_bundle.py unpack docs/results/networks/resume/cut2_k1_b1_mask32
     # -> runs/cut2_k1_b1_mask32/, then the run's own command with --resume
+    python recipes/resume_bundle.py start runs/cut2_k1_b1_w128
+    # -> docs/results/networks/starts/cut2_k1_b1_w128.pt: the run's network.pt in bfloat16,
+    #    the --init-network of a run that goes on with a fresh optimizer (a bundle too large
+    #    to commit: the paper's 128x6 net's is about 23 MiB, its start 3 MB)
 """
 
 from __future__ import annotations
@@ -15,10 +19,11 @@ import argparse
 import pathlib
 import sys
 
-from rlpack.training.bundle import pack_bundle, read_bundle_checkpoint, unpack_bundle
+from rlpack.training.bundle import pack_bundle, pack_start, read_bundle_checkpoint, unpack_bundle
 
 # ---------------------------------------------------------------- config
 BUNDLE_ROOT = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "networks" / "resume"
+START_ROOT = BUNDLE_ROOT.parent / "starts"
 RUN_ROOT = pathlib.Path("runs")
 
 
@@ -33,6 +38,11 @@ def main(argv: list[str] | None = None) -> int:
     unpack.add_argument("bundle_dir", type=pathlib.Path)
     unpack.add_argument("--run-dir", type=pathlib.Path, default=None,
                         help=f"run folder to create (default {RUN_ROOT}/BUNDLE_NAME)")
+    start = sub.add_parser("start", help="run folder -> its network.pt in bfloat16 (an --init-network)")
+    start.add_argument("run_dir", type=pathlib.Path)
+    start.add_argument("--network", default="network.pt", help="which network file of the run")
+    start.add_argument("--out", type=pathlib.Path, default=None,
+                       help=f"file to write (default {START_ROOT}/RUN_NAME.pt)")
     args = parser.parse_args(argv)
     try:
         return _run(args)
@@ -46,6 +56,12 @@ def _run(args: argparse.Namespace) -> int:
         state = read_bundle_checkpoint(out)
         size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
         print(f"packed {args.run_dir} (iteration {state['iteration']}) into {out} ({size / 2**20:.2f} MiB)")
+        return 0
+    if args.command == "start":
+        out = pack_start(args.run_dir / args.network, args.out or START_ROOT / f"{args.run_dir.resolve().name}.pt")
+        print(f"wrote {out} ({out.stat().st_size / 2**20:.2f} MiB, bfloat16); go on with\n"
+              f"  python recipes/train.py --algo alphabpp --config {args.run_dir}/config.json "
+              f"--pretrain-teacher '' --init-network {out} --run-dir NEW_RUN_DIR")
         return 0
     run_dir = unpack_bundle(args.bundle_dir, args.run_dir or RUN_ROOT / args.bundle_dir.resolve().name)
     state = read_bundle_checkpoint(args.bundle_dir)

@@ -17,7 +17,8 @@ import pytest
 import torch
 
 from rlpack.training import CommonConfig, load_checkpoint, parse_config, read_metric, save_checkpoint
-from rlpack.training.bundle import MAX_FILE_BYTES, pack_bundle, read_bundle_checkpoint, unpack_bundle
+from rlpack.training.bundle import (MAX_FILE_BYTES, pack_bundle, pack_start, read_bundle_checkpoint,
+                                   unpack_bundle)
 from rlpack.training.loop import Algorithm, check_resume_config, train
 
 
@@ -386,6 +387,33 @@ def test_a_bundle_missing_a_checkpoint_part_is_refused_naming_it(tmp_path):
     (bundle / "checkpoint.pt.gz.002").rename(bundle / "checkpoint.pt.gz.001")  # a short join
     with pytest.raises(ValueError, match="not a readable rlpack checkpoint"):
         read_bundle_checkpoint(bundle)
+
+
+def test_a_start_holds_the_network_in_bfloat16_and_loads_as_float32(tmp_path):
+    from rlpack.models import EnvShape, PackingNet, load_network, save_checkpoint
+
+    net = PackingNet(EnvShape((4, 4, 4)), "tiny")
+    save_checkpoint(tmp_path / "network.pt", net, frames=7)
+    start = pack_start(tmp_path / "network.pt", tmp_path / "starts" / "run.pt")
+    loaded = load_network(start)
+    for name, value in net.state_dict().items():
+        again = loaded.state_dict()[name]
+        assert again.dtype == value.dtype
+        expect = value.to(torch.bfloat16).to(value.dtype) if value.is_floating_point() else value
+        assert torch.equal(again, expect), name
+    assert start.stat().st_size < (tmp_path / "network.pt").stat().st_size
+    with pytest.raises(ValueError, match="over .*nothing written"):
+        pack_start(tmp_path / "network.pt", tmp_path / "small.pt", max_file_bytes=100)
+    assert not (tmp_path / "small.pt").exists()
+
+
+def test_committed_starts_load_and_are_under_the_limit():
+    from rlpack.models import load_network
+
+    root = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "networks" / "starts"
+    for start in sorted(root.glob("*.pt")):
+        assert start.stat().st_size <= MAX_FILE_BYTES
+        assert load_network(start).shape.bin_size == (10, 10, 10)
 
 
 def test_committed_resume_bundles_resume_with_their_own_config():

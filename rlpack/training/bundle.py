@@ -17,6 +17,11 @@ A file over the size limit (the repository's 5 MiB a file; the paper's 128x6 net
 alone, its packed checkpoint about 17 MiB) is written as numbered parts ``NAME.000``,
 ``NAME.001``, ... that unpacking joins again. Every file is written atomically.
 
+A lighter way on, when a run's bundle is too large to commit (the paper's 128x6 net's is
+about 23 MiB): :func:`pack_start` stores the run's network file with its weights in
+bfloat16 (a 128x6 net in 3 MB), the ``--init-network`` of a run that goes on with a fresh
+optimizer and average (as a run's RL stage starts after its supervised stage).
+
 Examples:
     >>> import tempfile, pathlib
     >>> from rlpack.training import load_checkpoint, save_checkpoint
@@ -33,10 +38,13 @@ Examples:
 from __future__ import annotations
 
 import gzip
+import io
 import os
 import pathlib
 import re
 from typing import Any
+
+import torch
 
 from rlpack.atomic import write_bytes
 
@@ -176,3 +184,32 @@ def unpack_bundle(bundle_dir: str | os.PathLike, run_dir: str | os.PathLike) -> 
     # the checkpoint last: a folder with a checkpoint.pt is a complete run
     write_bytes(run_dir / "checkpoint.pt", gzip.decompress(_joined(contents[PACKED_CHECKPOINT])))
     return run_dir
+
+
+def pack_start(network_file: str | os.PathLike, out: str | os.PathLike,
+               dtype: torch.dtype = torch.bfloat16, max_file_bytes: int = MAX_FILE_BYTES) -> pathlib.Path:
+    """Write ``network_file`` (a run's ``network.pt`` or ``network_best.pt``) to ``out``
+    with its floating-point weights in ``dtype``: a start for ``--init-network``, which
+    loads it into a float32 network.
+
+    Returns:
+        ``out``.
+
+    Raises:
+        FileNotFoundError, CheckpointError: ``network_file`` is not a network file.
+        ValueError: the file would be over ``max_file_bytes`` (nothing is written then).
+    """
+    from rlpack.models.checkpoint import load_checkpoint as load_network_file
+
+    data = load_network_file(network_file)
+    state = data["network"]["state_dict"]
+    data["network"] = {**data["network"], "state_dict": {
+        k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}}
+    buffer = io.BytesIO()
+    torch.save(data, buffer)
+    if buffer.tell() > max_file_bytes:
+        raise ValueError(f"{network_file} in {dtype} is {buffer.tell() / 2**20:.2f} MiB, over "
+                         f"{max_file_bytes / 2**20:.2f} MiB; nothing written")
+    out = pathlib.Path(out)
+    write_bytes(out, buffer.getvalue())
+    return out
