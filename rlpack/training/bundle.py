@@ -177,12 +177,13 @@ def unpack_bundle(bundle_dir: str | os.PathLike, run_dir: str | os.PathLike) -> 
         raise FileExistsError(f"{run_dir / 'checkpoint.pt'} exists: unpacking {bundle_dir} would "
                               f"overwrite a run; choose another run folder")
     contents = _bundle_contents(bundle_dir)  # refuse a missing or incomplete bundle ...
-    read_bundle_checkpoint(bundle_dir)  # ... or a corrupt one, before writing
+    packed = _joined(contents[PACKED_CHECKPOINT])
+    checkpoint_from_bytes(packed, str(bundle_dir / PACKED_CHECKPOINT))  # ... or a corrupt one
     for name, paths in contents.items():
         if name != PACKED_CHECKPOINT:
             write_bytes(run_dir / name, _joined(paths))
     # the checkpoint last: a folder with a checkpoint.pt is a complete run
-    write_bytes(run_dir / "checkpoint.pt", gzip.decompress(_joined(contents[PACKED_CHECKPOINT])))
+    write_bytes(run_dir / "checkpoint.pt", gzip.decompress(packed))
     return run_dir
 
 
