@@ -13,18 +13,28 @@ pairs the network against the one it started from:
    history file, which holds those weights now;
 3. a candidate under ``docs/results/networks/candidates/`` is removed (it is adopted).
 
-It refuses a candidate that does not load, or that is for another buffer size or
-rotation count than the cell. The network and its search rows are then stale: re-score
+A committed network is under 2 MB (issue 13). The paper's 128x6 net is 6 MB in float32:
+``--policy-only`` drops its value trunk and head (acting, search priors and rollouts
+use the policy alone) and ``--weights-dtype bfloat16`` halves the rest, 1.5 MB. Score
+the file written this way (``compact``), not the float32 run file: the rounded weights
+are the ones that act.
+
+It refuses a candidate that does not load, that is for another buffer size or rotation
+count than the cell, or that would be over the size limit. The network and its search rows are then stale: re-score
 them with the commands it prints::
 
     python recipes/adopt_network.py cut1_k1_b1 docs/results/networks/candidates/cut1_k1_b1.pt
+    python recipes/adopt_network.py --compact-to /tmp/cut2_k1_b1.pt runs/RUN/network_best.pt
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import pathlib
 import sys
+
+import torch
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
 
@@ -33,12 +43,21 @@ from cell_results import cell_env  # noqa: E402
 from rlpack.algorithms.cells import CELLS, NETWORK_DIR, Cell  # noqa: E402
 from rlpack.atomic import atomic_open, torch_save  # noqa: E402
 from rlpack.envs import PackingEnv  # noqa: E402
-from rlpack.models import load_checkpoint, network_from_payload  # noqa: E402
+from rlpack.models import load_checkpoint, network_from_payload, network_payload  # noqa: E402
 from rlpack.models.checkpoint import check_network_fits  # noqa: E402
 
 # ---------------------------------------------------------------- config
 HISTORY_DIR = NETWORK_DIR / "history"
 CANDIDATE_DIR = NETWORK_DIR / "candidates"
+MAX_BYTES = 2_000_000  # issue 13: each committed network under 2 MB
+
+
+def compact(data: dict, weights_dtype: torch.dtype | None = torch.bfloat16,
+            policy_only: bool = True) -> dict:
+    """A network file's dict with its network policy only and/or its weights in
+    ``weights_dtype`` (other entries kept)."""
+    net = network_from_payload(data["network"])
+    return {**data, "network": network_payload(net.policy_only() if policy_only else net, weights_dtype)}
 
 
 def next_history_path(cell: Cell, history: pathlib.Path = HISTORY_DIR) -> pathlib.Path:
@@ -49,14 +68,22 @@ def next_history_path(cell: Cell, history: pathlib.Path = HISTORY_DIR) -> pathli
     return history / f"{cell.name}_v{n}.pt"
 
 
-def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWORK_DIR) -> pathlib.Path:
+def _size(data: dict) -> int:
+    buffer = io.BytesIO()
+    torch.save(data, buffer)
+    return buffer.tell()
+
+
+def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWORK_DIR,
+          max_bytes: int = MAX_BYTES) -> pathlib.Path:
     """Move ``cell``'s committed network to the history folder and put ``candidate`` in
     its place (see the module docstring). Returns the history file.
 
     Raises:
         FileNotFoundError: no candidate, or no committed network to replace.
-        ValueError: the candidate is the committed file, or its network does not fit
-            the cell (buffer size, rotations; ``check_network_fits``).
+        ValueError: the candidate is the committed file, its network does not fit
+            the cell (buffer size, rotations; ``check_network_fits``), or it is
+            ``max_bytes`` or more.
     """
     committed = network_dir / cell.network_path.name
     if not candidate.is_file():
@@ -66,6 +93,11 @@ def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWO
     if candidate.resolve() == committed.resolve():
         raise ValueError(f"{str(candidate)!r} is already {cell.name}'s committed network")
     data = load_checkpoint(candidate)
+    size = _size(data)
+    if size >= max_bytes:
+        raise ValueError(f"{str(candidate)!r} would be {size / 1e6:.2f} MB, over {max_bytes / 1e6:.1f} MB: "
+                         f"write it smaller with --compact-to FILE (policy only, bfloat16), score "
+                         f"that file, then adopt it")
     check_network_fits(network_from_payload(data["network"]).shape, PackingEnv(**cell_env(cell)),
                        candidate)
     history = next_history_path(cell, network_dir / HISTORY_DIR.name)
@@ -84,9 +116,24 @@ def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWO
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("cell", choices=list(CELLS))
+    p.add_argument("cell", nargs="?", choices=list(CELLS))
     p.add_argument("candidate", type=pathlib.Path, help="the network file to commit in its place")
+    p.add_argument("--compact-to", type=pathlib.Path, metavar="FILE",
+                   help="only write the candidate to FILE policy only, in bfloat16 (no cell: "
+                        "adopt FILE after scoring it)")
     args = p.parse_args(argv)
+    if args.compact_to is not None:
+        if args.cell is not None:
+            p.error("--compact-to writes a file to score; adopt it in a second call")
+        try:
+            data = compact(load_checkpoint(args.candidate))
+        except (FileNotFoundError, ValueError) as err:
+            p.error(str(err))
+        torch_save(data, args.compact_to)
+        print(f"{args.compact_to}: {args.compact_to.stat().st_size / 1e6:.2f} MB, policy only, bfloat16")
+        return
+    if args.cell is None:
+        p.error("name the cell whose network the candidate replaces")
     try:
         history = adopt(CELLS[args.cell], args.candidate)
     except (FileNotFoundError, ValueError) as err:

@@ -330,6 +330,21 @@ def test_init_network_from_another_bin_size_moves_the_policy(tmp_path):
         a.close()
 
 
+def test_init_network_from_a_policy_only_file_keeps_its_own_value(tmp_path):
+    from rlpack.models import save_checkpoint
+
+    first = AlphaBPP(tiny(seed=1))
+    save_checkpoint(tmp_path / "policy.pt", first.net.policy_only())
+    fresh = AlphaBPP(tiny(seed=2))
+    started = AlphaBPP(tiny(seed=2, init_network=str(tmp_path / "policy.pt")))
+    source, target, own = (a.net.state_dict() for a in (first, started, fresh))
+    for key, value in target.items():
+        expected = own[key] if key.startswith(("value_head.", "value_trunk.")) else source[key]
+        assert torch.equal(value, expected), key
+    for a in (first, fresh, started):
+        a.close()
+
+
 def test_play_network_acts_greedily_and_keeps_the_search_targets():
     from rlpack.models import masked_logits
     algo = AlphaBPP(tiny(play="network", simulations=8))

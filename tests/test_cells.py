@@ -275,3 +275,26 @@ def test_adopting_a_candidate_keeps_the_replaced_network_and_repoints_its_start(
     other = save_checkpoint(tmp_path / "c.pt", PackingNet(shape, "tiny"), config={"init_network": "x.pt"})
     assert adopt(cell, other, networks).name == "cut1_k1_b1_v2.pt" and other.exists()
     assert load_checkpoint(committed)["config"]["init_network"] == "x.pt"  # another start stays
+
+
+def test_a_candidate_over_the_size_limit_is_refused_until_written_compact(tmp_path):
+    import runpy
+
+    from rlpack.models import EnvShape, PackingNet, load_checkpoint, save_checkpoint
+
+    recipe = runpy.run_path(str(ROOT / "recipes" / "adopt_network.py"), run_name="recipe")
+    cell, networks = CELLS["cut2_k1_b1"], tmp_path / "networks"
+    shape = EnvShape((4, 4, 4), buffer_size=1, rotations=1)
+    save_checkpoint(networks / "cut2_k1_b1.pt", PackingNet(shape, "tiny"))
+    big = save_checkpoint(tmp_path / "big.pt", PackingNet(shape, "tiny"), config={"seed": 5})
+    limit = big.stat().st_size - 1
+    with pytest.raises(ValueError, match="--compact-to"):
+        recipe["adopt"](cell, big, networks, max_bytes=limit)
+    assert not (networks / "history").exists()
+    small = tmp_path / "small.pt"
+    recipe["main"](["--compact-to", str(small), str(big)])
+    data = load_checkpoint(small)
+    assert data["config"] == {"seed": 5} and data["network"]["policy_only"]
+    assert small.stat().st_size < limit / 2
+    recipe["adopt"](cell, small, networks, max_bytes=limit)
+    assert load_network(networks / "cut2_k1_b1.pt").value_missing == "policy-only"

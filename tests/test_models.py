@@ -9,8 +9,8 @@ from torch import nn
 from rlpack.envs import PackingEnv, core
 from rlpack.models import (CheckpointError, EnvShape, NetConfig, NetworkPolicy, PackingNet,
                            from_env, load_checkpoint, load_network, make_actor_critic,
-                           make_policy_value, masked_distribution, masked_logits,
-                           ValueHeadBoundError, observation_planes, parameter_count,
+                           make_policy_value, masked_distribution, masked_logits, network_payload,
+                           NoValueError, ValueHeadBoundError, observation_planes, parameter_count,
                            observation_keys, save_checkpoint)
 from rlpack.policies import make_policy
 
@@ -304,6 +304,8 @@ def test_default_value_head_is_the_linear_one_and_committed_networks_load():
     for path in sorted(root.rglob("*.pt")):
         net = load_network(path)  # unchanged: no value_head entry means "linear"
         assert net.config.value_head == "linear"
+        if net.value_missing == "policy-only":
+            continue
         W, L, _ = net.shape.bin_size
         assert net.value_head.in_features == net.config.width * W * L
 
@@ -325,6 +327,36 @@ def test_a_10x10_network_acts_at_other_sizes_with_its_policy_only(tmp_path):
     env = PackingEnv(batch_size=2, bin_size=(20, 20, 20), generator="rs")
     policy = make_policy("network", env, checkpoint=str(path))  # the registry moves it
     assert policy.net.shape.bin_size == (20, 20, 20)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_a_policy_only_bfloat16_file_acts_as_its_network_and_refuses_a_value(tmp_path, shared):
+    torch.manual_seed(0)
+    net = PackingNet(EnvShape((10, 10, 10), buffer_size=2, rotations=1),
+                     NetConfig.preset("tiny", shared_trunk=shared, mask_planes=True))
+    full = save_checkpoint(tmp_path / "full.pt", net)
+    small = tmp_path / "small.pt"
+    torch.save({**load_checkpoint(full), "network": network_payload(net.policy_only(), torch.bfloat16)},
+               small)
+    assert small.stat().st_size < 0.6 * full.stat().st_size  # half the bytes, less the value
+    loaded = load_network(small)
+    assert loaded.value_missing == "policy-only" and loaded.value_head is None
+    assert loaded.value_trunk is None and not list(loaded.value_parameters())
+    assert all(p.dtype == torch.float32 for p in loaded.parameters())
+    for k, v in loaded.state_dict().items():  # the policy's weights, rounded to bfloat16
+        assert torch.equal(v, net.state_dict()[k].to(torch.bfloat16).float())
+    env = PackingEnv(batch_size=3, bin_size=(10, 10, 10), buffer_size=2, rotations=1)
+    td = env.reset()
+    args = td["height_map"], td["buffer"], td["action_mask"]
+    assert torch.allclose(loaded.policy_logits(*args), net.policy_logits(*args), atol=0.05)
+    with pytest.raises(NoValueError, match="policy only"):
+        loaded.state_value(*args)
+    with pytest.raises(NoValueError, match="policy only"):
+        loaded(*args)
+    assert load_network(small, bin_size=(6, 6, 6)).value_missing == "policy-only"  # moves too
+    again = save_checkpoint(tmp_path / "again.pt", loaded)  # saves policy only, no error
+    assert load_network(again).value_missing == "policy-only"
+    _feasible_steps(loaded, (10, 10, 10), b=2, k=1)
 
 
 def test_mask_planes_read_the_action_mask_by_name_or_position():

@@ -368,8 +368,9 @@ class AlphaBPP(NetworkAlgorithm):
 
     def _load_init_network(self, path: str) -> None:
         """Start from the weights in ``path``; a network of another bin size moves to this
-        one (:meth:`PackingNet.at_bin_size`). A linear value head cannot move: this
-        network's freshly initialised value head is kept then (the policy moves)."""
+        one (:meth:`PackingNet.at_bin_size`). A linear value head cannot move, and a
+        policy-only file has no value: this network's freshly initialised value weights
+        are kept then (the policy moves)."""
         start = load_network(path, self.cfg.device)
         self.start_record = network_record(path)
         if start.shape.bin_size != self.net.shape.bin_size:
@@ -378,11 +379,9 @@ class AlphaBPP(NetworkAlgorithm):
             raise ValueError(f"init_network {path!r}: its network ({start.config}, "
                              f"{start.shape}) does not match this config's "
                              f"({self.net.config}, {self.net.shape})")
-        state = start.state_dict()
-        if start.value_head is None:  # bound to the training bin: keep ours
-            state.update({k: v for k, v in self.net.state_dict().items()
-                          if k.startswith("value_head.")})
-        self.net.load_state_dict(state)
+        # a start without a value (its head bound to another bin, or a policy-only file)
+        # keeps this network's fresh value weights
+        self.net.load_state_dict({**self.net.state_dict(), **start.state_dict()})
 
     def _make_replay(self) -> TensorDictPrioritizedReplayBuffer:
         cfg = self.cfg

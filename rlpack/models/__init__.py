@@ -12,8 +12,8 @@ Examples:
 
 from .checkpoint import (CheckpointError, load_checkpoint, load_network, network_from_payload,
                          network_payload, save_checkpoint)
-from .cnn import (PRESETS, EnvShape, NetConfig, PackingNet, ValueHeadBoundError, conv_trunk, from_env,
-                  parameter_count)
+from .cnn import (PRESETS, EnvShape, NetConfig, NoValueError, PackingNet, ValueHeadBoundError, conv_trunk,
+                  from_env, parameter_count)
 from .features import num_channels, observation_planes
 from .modules import (NetworkPolicy, make_actor_critic, make_policy_value, masked_distribution,
                       masked_logits, observation_keys)
@@ -24,6 +24,7 @@ __all__ = [
     "EnvShape",
     "NetConfig",
     "NetworkPolicy",
+    "NoValueError",
     "PRESETS",
     "PRECISIONS",
     "PackingNet",

@@ -46,33 +46,51 @@ class CheckpointError(ValueError):
     """A checkpoint file exists but is corrupt, truncated or not an rlpack checkpoint."""
 
 
-def network_payload(net: PackingNet) -> dict:
+def network_payload(net: PackingNet, weights_dtype: torch.dtype | None = None) -> dict:
     """The ``network`` entry: configs as plain dicts and the state_dict (on CPU).
+
+    A :meth:`~PackingNet.policy_only` network is stored as such (``"policy_only": True``,
+    no value weights) and loads back policy only.
+
+    Args:
+        net: the network.
+        weights_dtype: store floating-point weights in this dtype (e.g. ``torch.bfloat16``:
+            half the bytes; they load into a float32 network). None: as they are.
 
     Examples:
         >>> from rlpack.models import EnvShape, PackingNet
         >>> sorted(network_payload(PackingNet(EnvShape((4, 4, 4)), "tiny")))
         ['env_shape', 'net_config', 'state_dict']
+        >>> network_payload(PackingNet(EnvShape((4, 4, 4)), "tiny").policy_only())["policy_only"]
+        True
     """
-    if net.value_head is None:
-        raise CheckpointError(f"this network was moved from {net.value_bin} to {net.shape.bin_size} "
+    policy_only = net.value_missing == "policy-only"
+    if net.value_head is None and not policy_only:
+        raise CheckpointError(f"this network was moved from {net.value_missing} to {net.shape.bin_size} "
                               f"for its policy only (its linear value head stayed behind); save "
-                              f"the original network instead")
+                              f"the original network, or this one's policy_only()")
+    state = {k: v.detach().cpu() for k, v in net.state_dict().items()}
+    if weights_dtype is not None:
+        state = {k: v.to(weights_dtype) if v.is_floating_point() else v for k, v in state.items()}
     return {
         "net_config": net.config.to_dict(),
         "env_shape": net.shape.to_dict(),
-        "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+        "state_dict": state,
+        **({"policy_only": True} if policy_only else {}),
     }
 
 
 def network_from_payload(payload: dict, device: str | torch.device = "cpu") -> PackingNet:
-    """Rebuild the network of a :func:`network_payload` dict, in eval mode on ``device``.
+    """Rebuild the network of a :func:`network_payload` dict, in eval mode on ``device``
+    (float32 weights, whatever dtype they were stored in).
 
     Raises:
         CheckpointError: when entries are missing or do not fit the configs.
     """
     try:
         net = PackingNet(EnvShape(**payload["env_shape"]), NetConfig(**payload["net_config"]))
+        if payload.get("policy_only"):
+            net = net.policy_only()
         net.load_state_dict(payload["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"network entry does not describe a PackingNet: {err}") from err

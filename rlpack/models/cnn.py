@@ -18,6 +18,11 @@ keeps its policy and refuses :meth:`~PackingNet.state_value` by name
 features over the cells before one ``width -> 1`` layer: no layer depends on the
 bin, so the whole network moves.
 
+Policy only: :meth:`PackingNet.policy_only` drops the value trunk and head (half the
+paper's 128x6 net), for files that only act (greedy, search priors and rollouts;
+``save_checkpoint(..., policy_only=True)``). Its ``state_value`` raises
+:class:`NoValueError`.
+
 :class:`PackingNet` holds both parts. ``shared_trunk=False`` (default) gives the
 paper's two independent networks in one module; ``shared_trunk=True`` gives the
 usual actor-critic with one trunk and two heads.
@@ -51,7 +56,11 @@ from .features import num_channels, observation_planes
 VALUE_HEADS = ("linear", "pooled")
 
 
-class ValueHeadBoundError(ValueError):
+class NoValueError(ValueError):
+    """A network without a value (policy only) was asked for one."""
+
+
+class ValueHeadBoundError(NoValueError):
     """A network moved to another bin size was asked for a value its linear head cannot give."""
 
 
@@ -229,7 +238,9 @@ class PackingNet(nn.Module):
         self.policy_head = nn.Conv2d(width, shape.action_channels, 1)
         pooled = self.config.value_head == "pooled"
         self.value_head: nn.Linear | None = nn.Linear(width if pooled else width * W * L, 1)
-        self.value_bin: tuple[int, int, int] | None = None  # set when a bound head was dropped
+        #: why there is no value (set with ``value_head = None``): "policy-only", or the
+        #: training bin ``(W, L, H)`` its linear head is bound to
+        self.value_missing: str | tuple[int, int, int] | None = None
         self.compute_dtype: torch.dtype | None = None  # set_precision; not saved with the weights
         self.channels_last = False  # set_precision: the conv weights' layout
 
@@ -253,14 +264,36 @@ class PackingNet(nn.Module):
         moved = PackingNet(shape, self.config)
         state = self.state_dict()
         bound = self.config.value_head == "linear" and shape.bin_size[:2] != self.shape.bin_size[:2]
-        if bound or self.value_head is None:
+        if self.value_head is None:
             moved.value_head = None
-            moved.value_bin = self.value_bin or self.shape.bin_size
+            if self.value_trunk is None:
+                moved.value_trunk = None
+            moved.value_missing = self.value_missing
+        elif bound:
+            moved.value_head, moved.value_missing = None, self.shape.bin_size
             state = {k: v for k, v in state.items() if not k.startswith("value_head.")}
         moved.load_state_dict(state)
         device = next(self.parameters()).device
         return moved.to(device).train(self.training).set_precision(self.compute_dtype,
                                                                    self.channels_last)
+
+    def policy_only(self) -> "PackingNet":
+        """This network without its value part (a new module sharing the policy's weights):
+        the value trunk, when not shared, and the value head are gone; ``state_value``
+        raises :class:`NoValueError`. What acting needs, in about half the weights of
+        the paper's two-trunk net.
+
+        Examples:
+            >>> net = PackingNet(EnvShape((4, 4, 4)), "tiny").policy_only()
+            >>> sorted({k.split(".")[0] for k in net.state_dict()})
+            ['policy_head', 'policy_trunk']
+        """
+        moved = PackingNet(self.shape, self.config)
+        moved.policy_trunk, moved.policy_head = self.policy_trunk, self.policy_head
+        moved.value_trunk = moved.value_head = None
+        moved.value_missing = "policy-only"
+        moved.compute_dtype, moved.channels_last = self.compute_dtype, self.channels_last
+        return moved.train(self.training)
 
     # ------------------------------------------------------------- precision
     def set_precision(self, dtype: torch.dtype | None,
@@ -305,9 +338,9 @@ class PackingNet(nn.Module):
         yield from self.policy_head.parameters()
 
     def value_parameters(self) -> Iterator[nn.Parameter]:
-        """Parameters the value depends on (the trunk too, when shared)."""
-        yield from (self.value_trunk or self.policy_trunk).parameters()
+        """Parameters the value depends on (the trunk too, when shared); none without a value."""
         if self.value_head is not None:
+            yield from (self.value_trunk or self.policy_trunk).parameters()
             yield from self.value_head.parameters()
 
     # --------------------------------------------------------------- forward
@@ -359,8 +392,11 @@ class PackingNet(nn.Module):
         return self.policy_head(features).flatten(1).reshape(*batch, self.shape.num_actions)
 
     def _value(self, features: Tensor, batch: torch.Size) -> Tensor:
+        if self.value_missing == "policy-only":
+            raise NoValueError("this network is policy only (saved without its value trunk "
+                               "and head): it acts, it has no state value")
         if self.value_head is None:
-            W, L, _ = self.value_bin
+            W, L, _ = self.value_missing
             raise ValueHeadBoundError(
                 f"this network's value head is a linear layer over the {W}x{L} cells it was "
                 f"trained on; moved to {self.shape.bin_size[0]}x{self.shape.bin_size[1]} it "
@@ -429,4 +465,4 @@ def parameter_count(module: nn.Module) -> int:
 
 
 __all__: Sequence[str] = ("EnvShape", "NetConfig", "PRESETS", "PackingNet", "VALUE_HEADS",
-                          "ValueHeadBoundError", "conv_trunk", "from_env", "parameter_count")
+                          "NoValueError", "ValueHeadBoundError", "conv_trunk", "from_env", "parameter_count")

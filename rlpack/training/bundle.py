@@ -201,11 +201,10 @@ def pack_start(network_file: str | os.PathLike, out: str | os.PathLike,
         ValueError: the file would be over ``max_file_bytes`` (nothing is written then).
     """
     from rlpack.models.checkpoint import load_checkpoint as load_network_file
+    from rlpack.models.checkpoint import network_from_payload, network_payload
 
     data = load_network_file(network_file)
-    state = data["network"]["state_dict"]
-    data["network"] = {**data["network"], "state_dict": {
-        k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}}
+    data["network"] = network_payload(network_from_payload(data["network"]), dtype)
     buffer = io.BytesIO()
     torch.save(data, buffer)
     if buffer.tell() > max_file_bytes:
