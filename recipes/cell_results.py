@@ -64,8 +64,8 @@ TEST = (1, 100)  # Zhao's sequences: the paper's protocol
 FURTHER = (101, 200)  # 200 further sequences of the same files
 ROWS = pathlib.Path("docs/results/cells.json")
 STUDY = pathlib.Path("docs/studies/cells.json")
-NETWORK_LABEL = "Trained network alone, greedy ({stages}; rlpack, 64x6 nets, CPU)"
-ALPHABPP_LABEL = "AlphaBPP network, greedy ({stages}; rlpack, 64x6 nets, CPU)"  # last stage: search loop
+NETWORK_LABEL = "Trained network alone, greedy ({stages}; rlpack, {net} nets, CPU)"
+ALPHABPP_LABEL = "AlphaBPP network, greedy ({stages}; rlpack, {net} nets, CPU)"  # last stage: search loop
 DESCRIPTION = ("Each cell's committed network (docs/results/networks/CELL.pt), trained on "
                "generated sequences of that data set only and selected on held-out generated "
                "ones; greedy, non-oracle. Paired figures against 'best' and on Zhao's sequences "
@@ -177,13 +177,29 @@ def record_summary(cell: Cell, record: dict) -> dict:
                "run_dir": cfg.get("run_dir"), "pretrain_teacher": cfg.get("pretrain_teacher"),
                "init_network": cfg.get("init_network"), "rl_stage": cfg.get("rl_iterations", 0) > 0,
                "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg),
-               "search_oracle": bool(cfg.get("oracle")), "item_model": cfg.get("item_model")}
+               "search_oracle": bool(cfg.get("oracle")), "item_model": cfg.get("item_model"),
+               "net": net_size(record)}
     if record.get("train_seconds") is not None:
         summary["minutes"] = round(float(record["train_seconds"]) / 60, 1)
         summary["minutes_from"] = "network file"
     if record.get("earlier"):
         summary["earlier"] = record_summary(cell, record["earlier"])
     return summary
+
+
+def net_size(record: dict) -> str:
+    """``"WIDTHxDEPTH"`` of a network file's net (its ``network`` entry, else its config).
+
+    Examples:
+        >>> net_size({"network": {"net_config": {"width": 128, "depth": 6}}})
+        '128x6'
+    """
+    net = (record.get("network") or {}).get("net_config")
+    if net is None:
+        default, cfg = AlphaBPPConfig(), record.get("config", {})
+        net = {"width": cfg.get("net_width", default.net_width),
+               "depth": cfg.get("net_depth", default.net_depth)}
+    return f"{net['width']}x{net['depth']}"
 
 
 def _command(cell: Cell, cfg: dict) -> str:
@@ -228,7 +244,7 @@ def _search_loop(summary: dict) -> str:
 def network_label(summary: dict) -> str:
     """The row's method name; "AlphaBPP" only when the last stage was the search loop."""
     label = ALPHABPP_LABEL if summary.get("search_updates") else NETWORK_LABEL
-    return label.format(stages=stages_label(summary))
+    return label.format(stages=stages_label(summary), net=summary.get("net", "64x6"))
 
 
 def _drop_cell(rows: list[dict], prefix: str, cell: Cell, committed_only: bool = False,

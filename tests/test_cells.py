@@ -110,6 +110,8 @@ def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the
     recipe = _cell_results()
     rl = {"init_network": "a.pt", "rl_stage": True}
     assert recipe["network_label"](rl).startswith("Trained network alone, greedy (supervised")
+    assert recipe["network_label"](rl).endswith("; rlpack, 64x6 nets, CPU)")  # rows before the size
+    assert recipe["network_label"]({**rl, "net": "128x6"}).endswith("; rlpack, 128x6 nets, CPU)")
     search = {"init_network": "a.pt", "search_updates": 40, "earlier": {"rl_stage": True},
               "search_oracle": True}
     assert recipe["network_label"](search).startswith(
