@@ -253,6 +253,34 @@ def test_pretrain_runs_once_and_survives_a_checkpoint():
         a.close()
 
 
+def test_teacher_labels_the_states_another_policy_reaches():
+    """DAgger: the actor moves, the recorded action is the teacher's at that very state."""
+    from rlpack.algorithms.imitation import TeacherLabels, teacher_steps
+    from rlpack.envs import PackingEnv
+    from rlpack.policies import make_policy
+    env = PackingEnv(batch_size=4, bin_size=(4, 4, 4), size_range=(1, 2), buffer_size=2,
+                     generator="cut1", seed=3)
+    random, teacher = make_policy("random", env, seed=1), make_policy("first-fit", env)
+    td = env.reset()
+    labelled = TeacherLabels(random, teacher)(td.clone())
+    assert torch.equal(labelled["teacher_action"], teacher(td.clone())["action"])
+    assert torch.equal(labelled["action"], make_policy("random", env, seed=1)(td.clone())["action"])
+    keys = ["height_map", "buffer"]
+    data = teacher_steps(env, teacher, episodes=16, keys=keys, actor=make_policy("random", env, seed=1))
+    assert data["action_mask"].gather(-1, data["action"].reshape(-1, 1)).all()
+    assert sorted(data.keys()) == ["action", "action_mask", "buffer", "height_map"]
+
+
+def test_pretrain_play_network_labels_the_networks_own_states():
+    cfg = tiny(pretrain_teacher="first-fit", pretrain_play="network", pretrain_episodes=16,
+               pretrain_epochs=1, updates_per_iteration=0)
+    algo = AlphaBPP(cfg)
+    assert algo.iteration(0)["pretrain/samples"] > 0
+    algo.close()
+    with pytest.raises(ValueError, match="pretrain_play"):
+        tiny(pretrain_play="search")
+
+
 def test_pretrain_teacher_must_be_a_heuristic():
     with pytest.raises(ValueError, match="pretrain_teacher"):
         tiny(pretrain_teacher="network")

@@ -82,8 +82,8 @@ from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from rlpack.algorithms.common import NetworkAlgorithm, network_record
 from rlpack.data import GENERATORS, make_sequences, resolve_size_range
 from rlpack.envs import PackingEnv
-from rlpack.models import (PRECISIONS, EnvShape, NetConfig, PackingNet, load_network, observation_keys,
-                           resolve_precision)
+from rlpack.models import (PRECISIONS, EnvShape, NetConfig, NetworkPolicy, PackingNet, load_network,
+                           observation_keys, resolve_precision)
 from rlpack.objectives import AlphaBPPLoss
 from rlpack.planners import MCTS, ItemModel, SequenceTails
 from rlpack.policies import HEURISTICS, make_policy
@@ -168,6 +168,9 @@ class AlphaBPPConfig(CommonConfig):
     pretrain_episodes: int = 16000  # teacher episodes on training sequences (own seed)
     pretrain_epochs: int = 3
     pretrain_lr_decay: float = 1.0  # the warm start's learning rate (lr) x this after each epoch
+    pretrain_play: str = "teacher"  # teacher | network: the network (greedy, e.g. an
+    #                                 init_network) plays and the teacher labels the states it
+    #                                 reaches (DAgger, Ross et al. 2011)
     # AlphaGo's RL stage (not in the seed paper): after the warm start, before any search,
     # rl_iterations policy-gradient updates against the greedy network's return on the same
     # sequences (see rlpack.algorithms.self_critical); each is one iteration of the run
@@ -226,6 +229,7 @@ class AlphaBPPConfig(CommonConfig):
             ("pretrain_episodes", ">= 1", self.pretrain_episodes >= 1),
             ("pretrain_epochs", ">= 1", self.pretrain_epochs >= 1),
             ("pretrain_lr_decay", "in (0, 1]", 0 < self.pretrain_lr_decay <= 1),
+            ("pretrain_play", "'teacher' or 'network'", self.pretrain_play in ("teacher", "network")),
             ("rl_iterations", ">= 0", self.rl_iterations >= 0),
             ("rl_sequences", ">= 1", self.rl_sequences >= 1),
             ("rl_samples", ">= 1", self.rl_samples >= 1),
@@ -452,12 +456,15 @@ class AlphaBPP(NetworkAlgorithm):
         """The supervised warm start (``pretrain_teacher``), once per run (see :mod:`.imitation`).
 
         The teacher plays ``pretrain_episodes`` training episodes on its own generator
-        stream (seed ``cfg.seed + 104729``: neither the search's nor the held-out set's).
+        stream (seed ``cfg.seed + 104729``: neither the search's nor the held-out set's);
+        with ``pretrain_play="network"`` the network plays them greedily and the teacher
+        labels the states it reaches (DAgger).
         """
         cfg = self.cfg
         env = make_env(cfg, num_envs=256, seed=cfg.seed + 104729)
+        actor = NetworkPolicy(self.net) if cfg.pretrain_play == "network" else None
         data = teacher_steps(env, make_policy(cfg.pretrain_teacher, env), cfg.pretrain_episodes,
-                             self.obs_keys)
+                             self.obs_keys, actor=actor)
         data.set("height_map", data.get("height_map").to(torch.int16))
         metrics = fit_policy(self.net, data, cfg.pretrain_epochs, cfg.batch_size, cfg.lr,
                              generator=torch.Generator().manual_seed(cfg.seed),

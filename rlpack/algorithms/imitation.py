@@ -8,6 +8,10 @@ action)`` per decision; :func:`fit_policy` minimises the masked cross-entropy of
 network's policy head to those actions (Adam, shuffled minibatches). The value head
 is left to the search phase (with rollout leaves it is not read by the search).
 
+With ``actor=`` another policy (the network itself) plays and the teacher only labels
+the states it reaches (:class:`TeacherLabels`): DAgger (Ross et al. 2011), which fits
+the network where its own mistakes take it, not only along the teacher's path.
+
 :class:`~rlpack.algorithms.AlphaBPP` runs both once, before its first iteration,
 when ``pretrain_teacher`` names a policy (the seed paper has no such stage: its
 default is off).
@@ -37,12 +41,43 @@ from torchrl.collectors import Collector
 from rlpack.envs import PackingEnv
 from rlpack.models import PackingNet, masked_logits, observation_keys
 
-__all__ = ["fit_policy", "teacher_steps"]
+__all__ = ["TeacherLabels", "fit_policy", "teacher_steps"]
+
+
+class TeacherLabels(TensorDictModuleBase):
+    """``actor`` moves; ``teacher``'s move at the same state is written as ``teacher_action``.
+
+    Both read the same observation (the teacher a shallow copy, so nothing it writes
+    but its action survives); no gradients.
+
+    Examples:
+        >>> from rlpack.envs import PackingEnv
+        >>> from rlpack.policies import make_policy
+        >>> env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(1, 2))
+        >>> td = TeacherLabels(make_policy("random", env), make_policy("first-fit", env))(env.reset())
+        >>> td["teacher_action"].shape == td["action"].shape
+        True
+    """
+
+    def __init__(self, actor: TensorDictModuleBase, teacher: TensorDictModuleBase):
+        super().__init__()
+        self.actor, self.teacher = actor, teacher
+        self.in_keys = list(dict.fromkeys([*actor.in_keys, *teacher.in_keys]))
+        self.out_keys = ["action", "teacher_action"]
+
+    @torch.no_grad()
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        label = self.teacher(td.copy()).get("action")
+        td = self.actor(td)
+        td.set("teacher_action", label)
+        return td
 
 
 def teacher_steps(env: PackingEnv, teacher: TensorDictModuleBase, episodes: int,
-                  keys: list[str], steps_per_batch: int = 8) -> TensorDictBase:
-    """Play ``teacher`` on ``env`` until ``episodes`` episodes have ended; return its decisions.
+                  keys: list[str], steps_per_batch: int = 8,
+                  actor: TensorDictModuleBase | None = None) -> TensorDictBase:
+    """Play ``teacher`` (or ``actor``) on ``env`` until ``episodes`` episodes have ended;
+    return the teacher's decisions.
 
     Args:
         env: the env (any batch size; its rows reset as their episodes end).
@@ -50,6 +85,8 @@ def teacher_steps(env: PackingEnv, teacher: TensorDictModuleBase, episodes: int,
         episodes: finished episodes to collect (the last batch's extra steps are kept too).
         keys: observation keys to keep (e.g. :func:`rlpack.models.observation_keys`).
         steps_per_batch: env steps per row per collector batch.
+        actor: the policy that moves, when not the teacher (DAgger: :class:`TeacherLabels`);
+            ``action`` is still the teacher's move at each state it reaches.
 
     Returns:
         A flat TensorDict ``[T]`` of ``keys``, ``action_mask`` and ``action``.
@@ -57,13 +94,17 @@ def teacher_steps(env: PackingEnv, teacher: TensorDictModuleBase, episodes: int,
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     frames = env.batch_size.numel() * steps_per_batch
-    collector = Collector(env, teacher, frames_per_batch=frames, total_frames=-1,
+    policy = teacher if actor is None else TeacherLabels(actor, teacher)
+    label = "action" if actor is None else "teacher_action"
+    collector = Collector(env, policy, frames_per_batch=frames, total_frames=-1,
                           auto_register_policy_transforms=False)
     parts, finished = [], 0
     try:
         for batch in collector:
             flat = batch.reshape(-1)
-            parts.append(flat.select(*keys, "action_mask", "action").clone())
+            step = flat.select(*keys, "action_mask").clone()
+            step.set("action", flat.get(label).clone())
+            parts.append(step)
             finished += int(flat.get(("next", "done")).sum())
             if finished >= episodes:
                 break
