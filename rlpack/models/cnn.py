@@ -20,8 +20,8 @@ bin, so the whole network moves.
 
 Policy only: :meth:`PackingNet.policy_only` drops the value trunk and head (half the
 paper's 128x6 net), for files that only act (greedy, search priors and rollouts;
-``save_checkpoint(..., policy_only=True)``). Its ``state_value`` raises
-:class:`NoValueError`.
+``save_checkpoint(path, net.policy_only())``, which loads back policy only). Its
+``state_value`` raises :class:`NoValueError`.
 
 :class:`PackingNet` holds both parts. ``shared_trunk=False`` (default) gives the
 paper's two independent networks in one module; ``shared_trunk=True`` gives the
