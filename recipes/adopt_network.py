@@ -14,14 +14,14 @@ pairs the network against the one it started from:
 3. a candidate under ``docs/results/networks/candidates/`` is removed (it is adopted).
 
 A committed network is under 2 MB (issue 13). The paper's 128x6 net is 6 MB in float32:
-``--policy-only`` drops its value trunk and head (acting, search priors and rollouts
-use the policy alone) and ``--weights-dtype bfloat16`` halves the rest, 1.5 MB. Score
-the file written this way (``compact``), not the float32 run file: the rounded weights
-are the ones that act.
+``--compact-to FILE`` writes it without its value trunk and head (acting, search priors
+and rollouts use the policy alone) and in bfloat16, 1.5 MB (:func:`compact`). Score the
+file written so, not the float32 run file (the rounded weights are the ones that act),
+then adopt it.
 
 It refuses a candidate that does not load, that is for another buffer size or rotation
-count than the cell, or that would be over the size limit. The network and its search rows are then stale: re-score
-them with the commands it prints::
+count than the cell, or that is over the size limit. The network and its search rows
+are then stale: re-score them with the commands it prints::
 
     python recipes/adopt_network.py cut1_k1_b1 docs/results/networks/candidates/cut1_k1_b1.pt
     python recipes/adopt_network.py --compact-to /tmp/cut2_k1_b1.pt runs/RUN/network_best.pt
