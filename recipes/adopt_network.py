@@ -15,7 +15,7 @@ pairs the network against the one it started from:
 
 A committed network is under 2 MB (issue 13). The paper's 128x6 net is 6 MB in float32:
 ``--compact-to FILE`` writes it without its value trunk and head (acting, search priors
-and rollouts use the policy alone) and in bfloat16, 1.5 MB (:func:`compact`). Score the
+and rollouts use the policy alone) and in bfloat16, 1.5 MB (``rlpack.models.checkpoint.compact_network``). Score the
 file written so, not the float32 run file (the rounded weights are the ones that act),
 then adopt it.
 
@@ -30,34 +30,23 @@ are then stale: re-score them with the commands it prints::
 from __future__ import annotations
 
 import argparse
-import io
 import pathlib
 import sys
-
-import torch
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
 
 from cell_results import cell_env  # noqa: E402
 
 from rlpack.algorithms.cells import CELLS, NETWORK_DIR, Cell  # noqa: E402
-from rlpack.atomic import atomic_open, torch_save  # noqa: E402
+from rlpack.atomic import atomic_open, torch_bytes, torch_save  # noqa: E402
 from rlpack.envs import PackingEnv  # noqa: E402
-from rlpack.models import load_checkpoint, network_from_payload, network_payload  # noqa: E402
-from rlpack.models.checkpoint import check_network_fits  # noqa: E402
+from rlpack.models import load_checkpoint, network_from_payload  # noqa: E402
+from rlpack.models.checkpoint import check_network_fits, compact_network  # noqa: E402
 
 # ---------------------------------------------------------------- config
 HISTORY_DIR = NETWORK_DIR / "history"
 CANDIDATE_DIR = NETWORK_DIR / "candidates"
 MAX_BYTES = 2_000_000  # issue 13: each committed network under 2 MB
-
-
-def compact(data: dict, weights_dtype: torch.dtype | None = torch.bfloat16,
-            policy_only: bool = True) -> dict:
-    """A network file's dict with its network policy only and/or its weights in
-    ``weights_dtype`` (other entries kept)."""
-    net = network_from_payload(data["network"])
-    return {**data, "network": network_payload(net.policy_only() if policy_only else net, weights_dtype)}
 
 
 def next_history_path(cell: Cell, history: pathlib.Path = HISTORY_DIR) -> pathlib.Path:
@@ -66,12 +55,6 @@ def next_history_path(cell: Cell, history: pathlib.Path = HISTORY_DIR) -> pathli
     while (history / f"{cell.name}_v{n}.pt").exists():
         n += 1
     return history / f"{cell.name}_v{n}.pt"
-
-
-def _size(data: dict) -> int:
-    buffer = io.BytesIO()
-    torch.save(data, buffer)
-    return buffer.tell()
 
 
 def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWORK_DIR,
@@ -93,8 +76,7 @@ def adopt(cell: Cell, candidate: pathlib.Path, network_dir: pathlib.Path = NETWO
     if candidate.resolve() == committed.resolve():
         raise ValueError(f"{str(candidate)!r} is already {cell.name}'s committed network")
     data = load_checkpoint(candidate)
-    size = _size(data)
-    if size >= max_bytes:
+    if (size := len(torch_bytes(data))) >= max_bytes:
         raise ValueError(f"{str(candidate)!r} would be {size / 1e6:.2f} MB, over {max_bytes / 1e6:.1f} MB: "
                          f"write it smaller with --compact-to FILE (policy only, bfloat16), score "
                          f"that file, then adopt it")
@@ -126,7 +108,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.cell is not None:
             p.error("--compact-to writes a file to score; adopt it in a second call")
         try:
-            data = compact(load_checkpoint(args.candidate))
+            data = compact_network(load_checkpoint(args.candidate), policy_only=True)
         except (FileNotFoundError, ValueError) as err:
             p.error(str(err))
         torch_save(data, args.compact_to)

@@ -97,6 +97,23 @@ def network_from_payload(payload: dict, device: str | torch.device = "cpu") -> P
     return net.to(device).eval()
 
 
+def compact_network(data: dict, weights_dtype: torch.dtype | None = torch.bfloat16,
+                    policy_only: bool = False) -> dict:
+    """A checkpoint dict (:func:`load_checkpoint`) with its network stored again, its
+    weights in ``weights_dtype`` and, with ``policy_only``, without its value part
+    (:meth:`PackingNet.policy_only`); other entries are kept.
+
+    Examples:
+        >>> from rlpack.models import EnvShape, PackingNet
+        >>> data = {"network": network_payload(PackingNet(EnvShape((4, 4, 4)), "tiny")), "step": 3}
+        >>> small = compact_network(data, policy_only=True)
+        >>> small["step"], small["network"]["policy_only"], small["network"]["state_dict"]["policy_head.bias"].dtype
+        (3, True, torch.bfloat16)
+    """
+    net = network_from_payload(data["network"])
+    return {**data, "network": network_payload(net.policy_only() if policy_only else net, weights_dtype)}
+
+
 def save_checkpoint(path: str | os.PathLike, net: PackingNet, **extra: Any) -> Path:
     """Write ``net`` (configs + weights) and ``extra`` entries to ``path`` atomically.
 

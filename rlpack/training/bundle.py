@@ -38,7 +38,6 @@ Examples:
 from __future__ import annotations
 
 import gzip
-import io
 import os
 import pathlib
 import re
@@ -46,7 +45,7 @@ from typing import Any
 
 import torch
 
-from rlpack.atomic import write_bytes
+from rlpack.atomic import torch_bytes, write_bytes
 
 from .checkpoint import checkpoint_from_bytes
 
@@ -200,16 +199,13 @@ def pack_start(network_file: str | os.PathLike, out: str | os.PathLike,
         FileNotFoundError, CheckpointError: ``network_file`` is not a network file.
         ValueError: the file would be over ``max_file_bytes`` (nothing is written then).
     """
+    from rlpack.models.checkpoint import compact_network
     from rlpack.models.checkpoint import load_checkpoint as load_network_file
-    from rlpack.models.checkpoint import network_from_payload, network_payload
 
-    data = load_network_file(network_file)
-    data["network"] = network_payload(network_from_payload(data["network"]), dtype)
-    buffer = io.BytesIO()
-    torch.save(data, buffer)
-    if buffer.tell() > max_file_bytes:
-        raise ValueError(f"{network_file} in {dtype} is {buffer.tell() / 2**20:.2f} MiB, over "
+    raw = torch_bytes(compact_network(load_network_file(network_file), dtype))
+    if len(raw) > max_file_bytes:
+        raise ValueError(f"{network_file} in {dtype} is {len(raw) / 2**20:.2f} MiB, over "
                          f"{max_file_bytes / 2**20:.2f} MiB; nothing written")
     out = pathlib.Path(out)
-    write_bytes(out, buffer.getvalue())
+    write_bytes(out, raw)
     return out
