@@ -373,6 +373,20 @@ def test_init_network_from_a_policy_only_file_keeps_its_own_value(tmp_path):
         a.close()
 
 
+def test_init_network_without_score_planes_gains_them_and_acts_as_it_did(tmp_path):
+    first = AlphaBPP(tiny(seed=1))
+    first.export_network(tmp_path / "net.pt")
+    started = AlphaBPP(tiny(seed=2, net_score_planes="best", init_network=str(tmp_path / "net.pt")))
+    assert started.net.config.score_planes == "best" and started.obs_keys[-1] == "action_mask"
+    td = started.env.reset()
+    obs = [td[k] for k in started.obs_keys]
+    assert torch.allclose(started.net.policy_logits(*obs), first.net.policy_logits(*obs[:2]),
+                          atol=1e-6)
+    started.iteration(0)  # and it trains
+    for a in (first, started):
+        a.close()
+
+
 def test_play_network_acts_greedily_and_keeps_the_search_targets():
     from rlpack.models import masked_logits
     algo = AlphaBPP(tiny(play="network", simulations=8))

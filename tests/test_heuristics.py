@@ -165,6 +165,20 @@ def test_best_lookahead_keeps_more_item_types_placeable():
     assert (after[live] >= before[live]).all() and (after[live] > before[live]).any()
 
 
+def test_best_preference_ranks_its_candidates_and_peaks_at_its_pick():
+    """On a hand-made map with a 3-high step, the ranking is 1 at best's pick, (K-r)/K down
+    its K candidates, and 0 on every other action, infeasible ones included."""
+    td = state([[0, 0, 0, 0], [0, 0, 0, 0], [3, 3, 0, 0], [3, 3, 0, 0]], [[2, 2, 1], [1, 2, 2]])
+    h = BestScore(bin_size=(4, 4, 4), top_k=5)
+    p = h.preference(td)[0]
+    mask = td["action_mask"][0]
+    assert int(p.argmax()) == int(h(td.clone())["action"]) and float(p.max()) == 1.0
+    assert torch.allclose(p[p > 0].sort().values, torch.tensor([0.2, 0.4, 0.6, 0.8, 1.0]))
+    assert not p[~mask].any()
+    one = state([[0] * 4] * 4, [[4, 4, 1]])  # a single feasible action: fewer than K
+    assert h.preference(one)[0].tolist() == [1.0] + [0.0] * 15
+
+
 def test_best_rejects_unknown_weights():
     with pytest.raises(ValueError, match="unknown weights"):
         BestScore(weights={"heigth": 1.0})

@@ -380,3 +380,41 @@ def test_mask_planes_read_the_action_mask_by_name_or_position():
     assert torch.equal(net.policy_logits(*obs), net.policy_logits(
         td["height_map"], td["buffer"], lookahead=td["lookahead"], action_mask=td["action_mask"]))
     assert NetworkPolicy(net).in_keys == observation_keys(net)
+
+
+def test_score_planes_are_the_best_ranking_and_a_widened_network_acts_as_before(tmp_path):
+    from rlpack.heuristics import BestScore
+
+    env = _env(5, 5, 2, 1, 0, batch=4)
+    td = env.reset()
+    for _ in range(2):  # a few items in, so the ranking is not the empty bin's
+        td = env.step(BestScore.from_env(env)(td))["next"]
+    net = PackingNet(EnvShape.from_env(env), NetConfig.preset("tiny", mask_planes=True))
+    wide = net.with_score_planes("best")
+    shape = EnvShape.from_env(env)
+    assert observation_keys(wide) == ["height_map", "buffer", "action_mask"]
+    assert wide.policy_trunk[0].in_channels == shape.in_channels + 2 * shape.action_channels
+    assert not wide.policy_trunk[0].weight[:, -shape.action_channels:].any()  # start at zero
+    obs = [td[k] for k in observation_keys(wide)]
+    assert torch.equal(wide.policy_logits(*obs), net.policy_logits(*obs))
+    assert torch.equal(wide.state_value(*obs), net.state_value(*obs))
+    # the last b*(k+1) planes are best's ranking of every action
+    planes, _ = wide.planes(*obs)
+    expected = BestScore(env.bin_size, env.rotations, rules=env.rules).preference(td)
+    assert torch.equal(planes[:, -shape.action_channels:].flatten(1), expected)
+    with torch.no_grad():  # and the network reads them
+        wide.policy_trunk[0].weight[:, -shape.action_channels:] = 1.0
+    assert not torch.equal(wide.policy_logits(*obs), net.policy_logits(*obs))
+    # the file keeps them; the moved and policy-only networks too
+    loaded = load_network(save_checkpoint(tmp_path / "wide.pt", wide))
+    assert loaded.config.score_planes == "best"
+    assert torch.allclose(loaded.policy_logits(*obs), wide.policy_logits(*obs), atol=1e-5)
+    assert torch.equal(wide.policy_only().policy_logits(*obs), wide.policy_logits(*obs))
+    assert wide.at_bin_size((6, 6, 6)).scorer.bin_size == (6, 6, 6)
+    _feasible_steps(loaded, (5, 5, 6), b=2, k=1)
+    with pytest.raises(ValueError, match="already reads score planes"):
+        wide.with_score_planes()
+    with pytest.raises(ValueError, match="score_planes"):
+        NetConfig(score_planes="worst")
+    with pytest.raises(ValueError, match="bogus"):
+        NetConfig(score_planes="best", score_rules="bogus")

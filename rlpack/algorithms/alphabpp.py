@@ -192,6 +192,10 @@ class AlphaBPPConfig(CommonConfig):
     rl_average: float = 0.0
     # the nets also read the action mask as b*(k+1) input planes (NetConfig.mask_planes)
     net_mask_planes: bool = False
+    # ... and the ranking of every action by a heuristic ("best"; "" = none) as b*(k+1)
+    # more planes (NetConfig.score_planes); an init_network without them gains them at
+    # zero weight (PackingNet.with_score_planes: it starts acting as it did)
+    net_score_planes: str = ""
     init_network: str = ""  # a network.pt whose weights start the run (an earlier run's; of any bin size)
 
     def __post_init__(self) -> None:
@@ -263,7 +267,8 @@ def make_network(env: PackingEnv, cfg: AlphaBPPConfig) -> PackingNet:
         (8, 2, False, True)
     """
     config = NetConfig(width=cfg.net_width, depth=cfg.net_depth, shared_trunk=False, value_tanh=True,
-                       mask_planes=cfg.net_mask_planes)
+                       mask_planes=cfg.net_mask_planes, score_planes=cfg.net_score_planes,
+                       score_rules=cfg.rules)
     net = PackingNet(EnvShape.from_env(env), config).to(cfg.device)
     return net.set_precision(resolve_precision(cfg.precision, cfg.device))
 
@@ -374,11 +379,15 @@ class AlphaBPP(NetworkAlgorithm):
         """Start from the weights in ``path``; a network of another bin size moves to this
         one (:meth:`PackingNet.at_bin_size`). A linear value head cannot move, and a
         policy-only file has no value: this network's freshly initialised value weights
-        are kept then (the policy moves)."""
+        are kept then (the policy moves). A start without this config's score planes
+        gains them at zero weight (:meth:`PackingNet.with_score_planes`)."""
         start = load_network(path, self.cfg.device)
         self.start_record = network_record(path)
         if start.shape.bin_size != self.net.shape.bin_size:
             start = start.at_bin_size(self.net.shape.bin_size)
+        if self.net.config.score_planes and not start.config.score_planes:
+            start = start.with_score_planes(self.net.config.score_planes,
+                                            self.net.config.score_rules)
         if start.config != self.net.config or start.shape != self.net.shape:
             raise ValueError(f"init_network {path!r}: its network ({start.config}, "
                              f"{start.shape}) does not match this config's "

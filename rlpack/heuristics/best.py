@@ -94,7 +94,14 @@ class BestScore(Heuristic):
             score = score - wt["flush"] * f.flush / (2 * (w + l)).clamp(min=1)
         return score.double()
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def ranked_candidates(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """Stage 1's ``top_k`` candidates and their two-stage scores (lower is better).
+
+        Returns:
+            ``(candidates, value)``: ``[N, K]`` flat actions (stage 1's order) and their
+            ``[N, K]`` float64 scores; infeasible candidates (fewer than ``K`` feasible
+            actions) score ``inf``.
+        """
         hm = tensordict.get("height_map")
         mask = tensordict.get("action_mask")
         N, W, L = hm.shape
@@ -119,9 +126,36 @@ class BestScore(Heuristic):
             if wt["buffer_fit"] and tensordict.get("buffer").shape[1] > 1:
                 fit = self._buffer_fit(after, tensordict.get("buffer"), slot)
                 value = value - wt["buffer_fit"] * fit
+        return candidates, value
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        candidates, value = self.ranked_candidates(tensordict)
         pick = value.argmin(dim=1, keepdim=True)
         tensordict.set("action", candidates.gather(1, pick).squeeze(1))
         return tensordict
+
+    def preference(self, tensordict: TensorDictBase) -> Tensor:
+        """``[N, A]`` in [0, 1]: how high each action ranks under the two-stage score.
+
+        The ``K = top_k`` candidates get ``(K - rank) / K`` (1 for the pick, ``1/K`` for
+        the K-th), every other action 0: scale-free input planes for a network that
+        should see what this heuristic would do (``NetConfig(score_planes="best")``).
+
+        Examples:
+            >>> from rlpack.envs import PackingEnv
+            >>> env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(1, 2))
+            >>> td = env.reset()
+            >>> h = BestScore.from_env(env, top_k=4)
+            >>> p = h.preference(td)
+            >>> bool((p.argmax(1) == h(td.clone()).get("action")).all()), sorted(set(p[0].tolist()))[-2:]
+            (True, [0.75, 1.0])
+        """
+        candidates, value = self.ranked_candidates(tensordict)
+        N, K = candidates.shape
+        rank = value.argsort(dim=1, stable=True).argsort(dim=1)  # 0 = the pick
+        weight = ((K - rank) / K).float().masked_fill(~torch.isfinite(value), 0.0)
+        out = torch.zeros(N, tensordict.get("action_mask").shape[-1], device=candidates.device)
+        return out.scatter_(1, candidates, weight)
 
     def _after(self, hm: Tensor, f: PlacementFeatures, actions: Tensor) -> tuple[Tensor, Tensor]:
         """Height maps after each of the ``[N, K]`` flat actions (``[N * K, W, L]``), and their slots."""

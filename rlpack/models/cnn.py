@@ -18,6 +18,17 @@ keeps its policy and refuses :meth:`~PackingNet.state_value` by name
 features over the cells before one ``width -> 1`` layer: no layer depends on the
 bin, so the whole network moves.
 
+Heuristic input planes: with ``NetConfig(score_planes="best")`` the network also
+reads, as ``b*(k+1)`` more planes, how the ``best`` heuristic ranks every action
+(:meth:`~rlpack.heuristics.BestScore.preference`: 1 for its pick, down to ``1/16`` for
+its 16th candidate, 0 elsewhere), computed inside the forward pass from the observation
+(height map, buffer, action mask) under ``score_rules``. Hand-made input features are
+the AlphaGo policy network's practice (Silver et al. 2016, Extended Data Table 2:
+liberties, ladders); here they hand the trunk the lookahead terms (capacity, wells,
+buffer fit) a stack of 3x3 convs would have to learn. Only what the robot sees enters.
+:meth:`PackingNet.with_score_planes` turns a trained network into one that reads them
+and still acts exactly as before (their first-layer weights start at zero).
+
 Policy only: :meth:`PackingNet.policy_only` drops the value trunk and head (half the
 paper's 128x6 net), for files that only act (greedy, search priors and rollouts;
 ``save_checkpoint(path, net.policy_only())``, which loads back policy only). Its
@@ -45,15 +56,21 @@ from dataclasses import dataclass
 from typing import Any, Iterator, Sequence
 
 import torch
+from tensordict import TensorDict
 from torch import Tensor, nn
 
 from rlpack.envs import core
+from rlpack.envs.rules import get_rule
+from rlpack.heuristics.best import BestScore
 
 from .features import num_channels, observation_planes
 
 
 #: value heads of :class:`NetConfig`: bound to the bin size, or pooled over the cells
 VALUE_HEADS = ("linear", "pooled")
+#: heuristics whose action ranking :class:`NetConfig` ``score_planes`` can add as inputs
+#: ("" = none)
+SCORE_PLANES = ("", "best")
 
 
 class NoValueError(ValueError):
@@ -81,10 +98,15 @@ class NetConfig:
         mask_planes: also read the env's ``action_mask`` as ``b*(k+1)`` input planes
             (the support rules' verdict for every item, orientation and FLB cell), so
             the trunk need not re-derive feasibility from the height map.
+        score_planes: also read a heuristic's ranking of every action as ``b*(k+1)``
+            input planes (one of :data:`SCORE_PLANES`; ``"best"``:
+            :meth:`~rlpack.heuristics.BestScore.preference`); computed in the forward
+            pass from the height map, buffer and ``action_mask`` (so the net reads the mask).
+        score_rules: the support rule set the heuristic scores under (the env's).
 
     Examples:
         >>> NetConfig.preset("paper")
-        NetConfig(width=128, depth=6, shared_trunk=False, value_tanh=True, value_head='linear', mask_planes=False)
+        NetConfig(width=128, depth=6, shared_trunk=False, value_tanh=True, value_head='linear', mask_planes=False, score_planes='', score_rules='paper')
         >>> NetConfig.preset("small", shared_trunk=True).shared_trunk
         True
     """
@@ -95,6 +117,8 @@ class NetConfig:
     value_tanh: bool = True
     value_head: str = "linear"
     mask_planes: bool = False
+    score_planes: str = ""
+    score_rules: str = "paper"
 
     def __post_init__(self) -> None:
         if int(self.width) < 1 or int(self.depth) < 1:
@@ -103,6 +127,15 @@ class NetConfig:
         if self.value_head not in VALUE_HEADS:
             raise ValueError(f"NetConfig value_head must be one of {VALUE_HEADS}, got "
                              f"{self.value_head!r}")
+        if self.score_planes not in SCORE_PLANES:
+            raise ValueError(f"NetConfig score_planes must be one of {SCORE_PLANES}, got "
+                             f"{self.score_planes!r}")
+        get_rule(self.score_rules)  # an unknown rule set fails here, by name
+
+    @property
+    def reads_mask(self) -> bool:
+        """Whether the network reads the env's ``action_mask`` (mask or score planes)."""
+        return self.mask_planes or bool(self.score_planes)
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "NetConfig":
@@ -232,7 +265,12 @@ class PackingNet(nn.Module):
         self.config = NetConfig.preset(config) if isinstance(config, str) else config
         W, L, _ = shape.bin_size
         width, depth = self.config.width, self.config.depth
-        in_channels = shape.in_channels + (shape.action_channels if self.config.mask_planes else 0)
+        extra = int(self.config.mask_planes) + int(bool(self.config.score_planes))
+        in_channels = shape.in_channels + extra * shape.action_channels
+        #: the heuristic behind the score planes (no weights), or None
+        self.scorer = (BestScore(shape.bin_size, shape.rotations, backend="auto",
+                                 rules=self.config.score_rules)
+                       if self.config.score_planes == "best" else None)
         self.policy_trunk = conv_trunk(in_channels, width, depth)
         self.value_trunk = None if self.config.shared_trunk else conv_trunk(in_channels, width, depth)
         self.policy_head = nn.Conv2d(width, shape.action_channels, 1)
@@ -295,6 +333,40 @@ class PackingNet(nn.Module):
         moved.compute_dtype, moved.channels_last = self.compute_dtype, self.channels_last
         return moved.train(self.training)
 
+    def with_score_planes(self, name: str = "best", rules: str = "paper") -> "PackingNet":
+        """This network reading a heuristic's ranking planes too (a new module), acting as before.
+
+        The new planes come after the existing ones; each trunk's first conv gets zero
+        weights for them, so logits and values are unchanged until training moves them.
+
+        Examples:
+            >>> net = PackingNet(EnvShape((4, 4, 4)), NetConfig.preset("tiny", mask_planes=True))
+            >>> wide = net.with_score_planes("best")
+            >>> hm, buf = torch.zeros(1, 4, 4, dtype=torch.long), torch.tensor([[[2, 2, 2]]])
+            >>> mask = torch.ones(1, 16, dtype=torch.bool)
+            >>> bool(torch.equal(wide.policy_logits(hm, buf, mask), net.policy_logits(hm, buf, mask)))
+            True
+        """
+        if self.config.score_planes:
+            raise ValueError(f"this network already reads score planes "
+                             f"({self.config.score_planes!r})")
+        config = dataclasses.replace(self.config, score_planes=name, score_rules=rules)
+        wide = PackingNet(self.shape, config)
+        state = self.state_dict()
+        for key, target in wide.state_dict().items():
+            if key in state and state[key].shape != target.shape:  # a first conv's weight
+                grown = torch.zeros_like(target)
+                grown[:, :state[key].shape[1]] = state[key]
+                state[key] = grown
+        if self.value_head is None:
+            wide.value_head, wide.value_missing = None, self.value_missing
+            if self.value_trunk is None and not self.config.shared_trunk:
+                wide.value_trunk = None
+        wide.load_state_dict(state)
+        device = next(self.parameters()).device
+        return wide.to(device).train(self.training).set_precision(self.compute_dtype,
+                                                                  self.channels_last)
+
     # ------------------------------------------------------------- precision
     def set_precision(self, dtype: torch.dtype | None,
                       channels_last: bool | None = None) -> "PackingNet":
@@ -355,7 +427,7 @@ class PackingNet(nn.Module):
         """
         if extra:
             names = (["lookahead"] if self.shape.lookahead else []) + (
-                ["action_mask"] if self.config.mask_planes else [])
+                ["action_mask"] if self.config.reads_mask else [])
             if len(extra) > len(names) and not all(e is None for e in extra[len(names):]):
                 raise ValueError(f"this network reads {['height_map', 'buffer'] + names}, "
                                  f"got {2 + len(extra)} inputs")
@@ -376,17 +448,33 @@ class PackingNet(nn.Module):
         dtype = self.policy_head.weight.dtype
         x = observation_planes(height_map, buffer, lookahead if n else None, height=H, dtype=dtype)
         batch = x.shape[:-3]
-        if self.config.mask_planes:
+        if self.config.reads_mask:
             channels = self.shape.action_channels
             if action_mask is None or action_mask.shape[-1] != channels * W * L:
                 got = None if action_mask is None else tuple(action_mask.shape)
                 raise ValueError(f"this network reads action_mask [*, {channels * W * L}] "
-                                 f"(NetConfig mask_planes), got {got}")
-            mask = action_mask.reshape(*batch, channels, W, L).to(dtype)
-            x = torch.cat([x, mask], dim=-3)
+                                 f"(NetConfig mask_planes / score_planes), got {got}")
+            parts = [x]
+            if self.config.mask_planes:
+                parts.append(action_mask.reshape(*batch, channels, W, L).to(dtype))
+            if self.scorer is not None:
+                parts.append(self._score_planes(height_map, buffer, action_mask)
+                             .reshape(*batch, channels, W, L).to(dtype))
+            x = torch.cat(parts, dim=-3)
         # no explicit layout change: a conv whose weight is channels-last takes its input and
         # returns its output in that layout (and an explicit one would break under vmap)
         return x.reshape(-1, *x.shape[-3:]), batch
+
+    def _score_planes(self, height_map: Tensor, buffer: Tensor, action_mask: Tensor) -> Tensor:
+        """The scorer's ranking of every action, ``[B, A]`` (no gradient: a function of the input)."""
+        W, L, _ = self.shape.bin_size
+        hm = height_map.reshape(-1, W, L).long()
+        td = TensorDict({"height_map": hm,
+                         "buffer": buffer.reshape(-1, *buffer.shape[-2:]).long(),
+                         "action_mask": action_mask.reshape(hm.shape[0], -1).bool()},
+                        batch_size=[hm.shape[0]])
+        with torch.no_grad():
+            return self.scorer.preference(td)
 
     def _logits(self, features: Tensor, batch: torch.Size) -> Tensor:
         return self.policy_head(features).flatten(1).reshape(*batch, self.shape.num_actions)

@@ -42,7 +42,7 @@ from .masking import masked_logits
 def observation_keys(net: PackingNet) -> list[str]:
     """The env keys a network reads, in its inputs' order: ``height_map``, ``buffer``
     (then ``lookahead`` when its shape has one, and ``action_mask`` with
-    ``NetConfig(mask_planes=True)``).
+    ``NetConfig(mask_planes=True)`` or ``score_planes``).
 
     Examples:
         >>> from rlpack.models import EnvShape, PackingNet
@@ -50,7 +50,7 @@ def observation_keys(net: PackingNet) -> list[str]:
         ['height_map', 'buffer', 'lookahead']
     """
     return (["height_map", "buffer"] + (["lookahead"] if net.shape.lookahead else [])
-            + (["action_mask"] if net.config.mask_planes else []))
+            + (["action_mask"] if net.config.reads_mask else []))
 
 
 def masked_distribution(logits: Tensor, mask: Tensor) -> MaskedCategorical:
