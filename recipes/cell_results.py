@@ -188,18 +188,23 @@ def record_summary(cell: Cell, record: dict) -> dict:
 
 
 def net_size(record: dict) -> str:
-    """``"WIDTHxDEPTH"`` of a network file's net (its ``network`` entry, else its config).
+    """``"WIDTHxDEPTH"`` of a network file's net (its ``network`` entry, else its config),
+    and the heuristic it reads as input planes, if any.
 
     Examples:
         >>> net_size({"network": {"net_config": {"width": 128, "depth": 6}}})
         '128x6'
+        >>> net_size({"network": {"net_config": {"width": 64, "depth": 6, "score_planes": "best"}}})
+        '64x6 + best-ranking planes'
     """
     net = (record.get("network") or {}).get("net_config")
     if net is None:
         default, cfg = AlphaBPPConfig(), record.get("config", {})
         net = {"width": cfg.get("net_width", default.net_width),
-               "depth": cfg.get("net_depth", default.net_depth)}
-    return f"{net['width']}x{net['depth']}"
+               "depth": cfg.get("net_depth", default.net_depth),
+               "score_planes": cfg.get("net_score_planes", "")}
+    planes = net.get("score_planes")
+    return f"{net['width']}x{net['depth']}" + (f" + {planes}-ranking planes" if planes else "")
 
 
 def _command(cell: Cell, cfg: dict) -> str:

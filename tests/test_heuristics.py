@@ -228,6 +228,17 @@ def test_lowest_stable_rest_backends_agree():
     for rule in ("paper", "zhao2021", "full", anything):
         assert torch.equal(lowest_stable_rest(hm, fp, 10, rule, "numba"),
                            lowest_stable_rest(hm, fp, 10, rule, "torch"))
+    # maps of real play (every height, floor space and none), odd footprints, a full map
+    env = PackingEnv(batch_size=24, generator="cut2", buffer_size=2, seed=4)
+    td, maps = env.reset(), []
+    for _ in range(14):
+        td = step_mdp(env.step(BestScore.from_env(env)(td)))
+        maps.append(td["height_map"])
+    hm = torch.cat(maps + [torch.full((1, 10, 10), 10), torch.randint(0, 10, (8, 10, 10), generator=g)])
+    fp = torch.tensor([[1, 1], [1, 7], [7, 1], [3, 5], [10, 10], [11, 2], [2, 2]])
+    for rule in ("paper", "zhao2021"):
+        assert torch.equal(lowest_stable_rest(hm, fp, 10, rule, "numba"),
+                           lowest_stable_rest(hm, fp, 10, rule, "torch"))
 
 
 def test_capacity_counts_item_types_that_still_fit():

@@ -23,6 +23,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Sequence
 
+import numpy as _np
 import torch
 from torch import Tensor
 
@@ -59,21 +60,40 @@ def _rule_table(rule: SupportRule, max_area: int) -> Tensor:
 
 
 def _lowest_loop(hm, footprints, height, table, out):  # pragma: no cover - jitted
-    """Compiled body: per map and footprint, the lowest rest height over stable positions."""
+    """Compiled body: per map and footprint, the lowest rest height over stable positions.
+
+    A window's top is the max over its ``l`` columns of ``column_max[w]`` (each column's
+    max over ``w`` rows, built once per map for every width), so a position costs ``l``
+    reads rather than ``w * l``; a footprint stops at the first floor-level position
+    (rest 0 is always stable and the lowest there is).
+    """
     B, W, L = hm.shape
     P = footprints.shape[0]
+    widest = 1
+    for p in range(P):
+        if footprints[p, 0] > widest:
+            widest = footprints[p, 0]
     for b in _prange(B):
+        column_max = _np.empty((widest + 1, W, L), dtype=hm.dtype)
+        for x in range(W):
+            for y in range(L):
+                column_max[1, x, y] = hm[b, x, y]
+        for w in range(2, widest + 1):
+            for x in range(W - w + 1):
+                for y in range(L):
+                    column_max[w, x, y] = max(column_max[w - 1, x, y], hm[b, x + w - 1, y])
         for p in range(P):
             w = footprints[p, 0]
             l = footprints[p, 1]
             best = height + 1
             for x in range(W - w + 1):
+                if best == 0:
+                    break
                 for y in range(L - l + 1):
                     top = 0
-                    for i in range(x, x + w):
-                        for j in range(y, y + l):
-                            if hm[b, i, j] > top:
-                                top = hm[b, i, j]
+                    for j in range(y, y + l):
+                        if column_max[w, x, j] > top:
+                            top = column_max[w, x, j]
                     if top >= best:
                         continue
                     if top > 0:
@@ -94,6 +114,8 @@ def _lowest_loop(hm, footprints, height, table, out):  # pragma: no cover - jitt
                         if not table[w * l, count, c]:
                             continue
                     best = top
+                    if best == 0:
+                        break
             out[b, p] = best
 
 
