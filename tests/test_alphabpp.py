@@ -383,7 +383,13 @@ def test_init_network_without_score_planes_gains_them_and_acts_as_it_did(tmp_pat
     assert torch.allclose(started.net.policy_logits(*obs), first.net.policy_logits(*obs[:2]),
                           atol=1e-6)
     started.iteration(0)  # and it trains
-    for a in (first, started):
+    blended = AlphaBPP(tiny(seed=2, net_score_planes="best", net_score_prior=3.0,
+                            init_network=str(tmp_path / "net.pt")))
+    assert blended.net.config.score_prior == 3.0
+    assert torch.allclose(blended.net.policy_logits(*obs),
+                          first.net.policy_logits(*obs[:2]) + 3.0 * blended.net.planes(*obs)[0][:, -1:].flatten(1),
+                          atol=1e-5)
+    for a in (first, started, blended):
         a.close()
 
 

@@ -203,6 +203,26 @@ def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
         ns["parse_setting"]("q_scale")
 
 
+def test_score_prior_sweep_pairs_each_weight_with_best_and_the_network(capsys, tmp_path):
+    """Weight 0 is the network itself (ties it on every sequence); each weight's row merges
+    into the results file; a bad list of weights is refused by name."""
+    import json
+    import runpy
+
+    ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
+    out_file = tmp_path / "priors.json"
+    ns["main"](["--cell", "rs_k0_b1", "--num", "2", "--priors", "0,1000", "--out", str(out_file)])
+    out = capsys.readouterr().out
+    assert "rs_k0_b1 prior 0:" in out and "rs_k0_b1 prior 1000:" in out
+    rows = json.loads(out_file.read_text())["rows"]
+    assert [r["score_prior"] for r in rows] == [0.0, 1000.0]
+    assert rows[0]["blend_minus_network"]["ties"] == 2 and rows[0]["blend"] == rows[0]["network_alone"]
+    assert ns["HELD_OUT_SEED"] not in (0, 1000003)
+    with pytest.raises(SystemExit):
+        ns["parse_args"](["--cell", "rs_k0_b1", "--priors", "4,lots"])
+    assert "--priors must be comma-separated numbers" in capsys.readouterr().err
+
+
 def test_cell_results_keeps_a_puct_and_a_halving_search_row_per_cell(tmp_path):
     """A halving search (or another item model) adds its own row; the PUCT row of the same
     network, and its command, stay; a new network drops every search row."""

@@ -418,3 +418,25 @@ def test_score_planes_are_the_best_ranking_and_a_widened_network_acts_as_before(
         NetConfig(score_planes="worst")
     with pytest.raises(ValueError, match="bogus"):
         NetConfig(score_planes="best", score_rules="bogus")
+
+
+def test_a_score_prior_adds_the_ranking_to_the_logits_and_a_large_one_acts_as_best():
+    from rlpack.heuristics import BestScore
+
+    env = _env(5, 5, 2, 1, 0, batch=4)
+    td = env.reset()
+    for _ in range(2):
+        td = env.step(BestScore.from_env(env)(td))["next"]
+    net = PackingNet(EnvShape.from_env(env), NetConfig.preset("tiny", mask_planes=True))
+    ranking = BestScore(env.bin_size, env.rotations, rules=env.rules).preference(td)
+    blend = net.with_score_planes("best", prior=4.0)
+    obs = [td[k] for k in observation_keys(blend)]
+    assert blend.config.score_prior == 4.0
+    assert torch.allclose(blend.policy_logits(*obs), net.policy_logits(*obs) + 4.0 * ranking, atol=1e-5)
+    logits, _ = blend(*obs)  # forward adds it too
+    assert torch.allclose(logits, blend.policy_logits(*obs))
+    greedy = masked_logits(net.with_score_planes("best", prior=1e4).policy_logits(*obs),
+                           td["action_mask"]).argmax(-1)
+    assert torch.equal(greedy, BestScore.from_env(env)(td.clone())["action"])
+    with pytest.raises(ValueError, match="score_prior"):
+        NetConfig(score_prior=1.0)

@@ -196,6 +196,8 @@ class AlphaBPPConfig(CommonConfig):
     # more planes (NetConfig.score_planes); an init_network without them gains them at
     # zero weight (PackingNet.with_score_planes: it starts acting as it did)
     net_score_planes: str = ""
+    # ... added to the logits times this weight too (NetConfig.score_prior; 0: planes only)
+    net_score_prior: float = 0.0
     init_network: str = ""  # a network.pt whose weights start the run (an earlier run's; of any bin size)
 
     def __post_init__(self) -> None:
@@ -268,7 +270,7 @@ def make_network(env: PackingEnv, cfg: AlphaBPPConfig) -> PackingNet:
     """
     config = NetConfig(width=cfg.net_width, depth=cfg.net_depth, shared_trunk=False, value_tanh=True,
                        mask_planes=cfg.net_mask_planes, score_planes=cfg.net_score_planes,
-                       score_rules=cfg.rules)
+                       score_rules=cfg.rules, score_prior=cfg.net_score_prior)
     net = PackingNet(EnvShape.from_env(env), config).to(cfg.device)
     return net.set_precision(resolve_precision(cfg.precision, cfg.device))
 
@@ -387,7 +389,8 @@ class AlphaBPP(NetworkAlgorithm):
             start = start.at_bin_size(self.net.shape.bin_size)
         if self.net.config.score_planes and not start.config.score_planes:
             start = start.with_score_planes(self.net.config.score_planes,
-                                            self.net.config.score_rules)
+                                            self.net.config.score_rules,
+                                            self.net.config.score_prior)
         if start.config != self.net.config or start.shape != self.net.shape:
             raise ValueError(f"init_network {path!r}: its network ({start.config}, "
                              f"{start.shape}) does not match this config's "

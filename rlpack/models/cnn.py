@@ -103,10 +103,14 @@ class NetConfig:
             :meth:`~rlpack.heuristics.BestScore.preference`); computed in the forward
             pass from the height map, buffer and ``action_mask`` (so the net reads the mask).
         score_rules: the support rule set the heuristic scores under (the env's).
+        score_prior: also add ``score_prior`` times the ranking to the logits (a fixed
+            weight, 0: none), so the policy is a product of the trunk's and the
+            heuristic's preferences: with a large weight it starts as the heuristic
+            (and samples among its top candidates), and training learns the corrections.
 
     Examples:
         >>> NetConfig.preset("paper")
-        NetConfig(width=128, depth=6, shared_trunk=False, value_tanh=True, value_head='linear', mask_planes=False, score_planes='', score_rules='paper')
+        NetConfig(width=128, depth=6, shared_trunk=False, value_tanh=True, value_head='linear', mask_planes=False, score_planes='', score_rules='paper', score_prior=0.0)
         >>> NetConfig.preset("small", shared_trunk=True).shared_trunk
         True
     """
@@ -119,6 +123,7 @@ class NetConfig:
     mask_planes: bool = False
     score_planes: str = ""
     score_rules: str = "paper"
+    score_prior: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.width) < 1 or int(self.depth) < 1:
@@ -131,6 +136,9 @@ class NetConfig:
             raise ValueError(f"NetConfig score_planes must be one of {SCORE_PLANES}, got "
                              f"{self.score_planes!r}")
         get_rule(self.score_rules)  # an unknown rule set fails here, by name
+        if self.score_prior and not self.score_planes:
+            raise ValueError(f"NetConfig score_prior={self.score_prior!r} needs score_planes "
+                             f"(the ranking it weights)")
 
     @property
     def reads_mask(self) -> bool:
@@ -333,11 +341,14 @@ class PackingNet(nn.Module):
         moved.compute_dtype, moved.channels_last = self.compute_dtype, self.channels_last
         return moved.train(self.training)
 
-    def with_score_planes(self, name: str = "best", rules: str = "paper") -> "PackingNet":
-        """This network reading a heuristic's ranking planes too (a new module), acting as before.
+    def with_score_planes(self, name: str = "best", rules: str = "paper",
+                          prior: float = 0.0) -> "PackingNet":
+        """This network reading a heuristic's ranking planes too (a new module).
 
         The new planes come after the existing ones; each trunk's first conv gets zero
-        weights for them, so logits and values are unchanged until training moves them.
+        weights for them, so with ``prior=0`` logits and values are unchanged until
+        training moves them (``prior``: :class:`NetConfig` ``score_prior``, added to the
+        logits times the ranking).
 
         Examples:
             >>> net = PackingNet(EnvShape((4, 4, 4)), NetConfig.preset("tiny", mask_planes=True))
@@ -350,7 +361,8 @@ class PackingNet(nn.Module):
         if self.config.score_planes:
             raise ValueError(f"this network already reads score planes "
                              f"({self.config.score_planes!r})")
-        config = dataclasses.replace(self.config, score_planes=name, score_rules=rules)
+        config = dataclasses.replace(self.config, score_planes=name, score_rules=rules,
+                                     score_prior=float(prior))
         wide = PackingNet(self.shape, config)
         state = self.state_dict()
         for key, target in wide.state_dict().items():
@@ -476,8 +488,12 @@ class PackingNet(nn.Module):
         with torch.no_grad():
             return self.scorer.preference(td)
 
-    def _logits(self, features: Tensor, batch: torch.Size) -> Tensor:
-        return self.policy_head(features).flatten(1).reshape(*batch, self.shape.num_actions)
+    def _logits(self, features: Tensor, batch: torch.Size, x: Tensor) -> Tensor:
+        logits = self.policy_head(features).flatten(1)
+        if self.config.score_prior:  # the ranking planes are the input's last b*(k+1)
+            ranking = x[:, -self.shape.action_channels:].flatten(1).float()
+            logits = logits.float() + self.config.score_prior * ranking
+        return logits.reshape(*batch, self.shape.num_actions)
 
     def _value(self, features: Tensor, batch: torch.Size) -> Tensor:
         if self.value_missing == "policy-only":
@@ -502,7 +518,7 @@ class PackingNet(nn.Module):
         x, batch = self.planes(height_map, buffer, *extra, lookahead=lookahead,
                                action_mask=action_mask)
         with self._autocast(x):
-            return self._logits(self.policy_trunk(x), batch).to(x.dtype)
+            return self._logits(self.policy_trunk(x), batch, x).to(x.dtype)
 
     def state_value(self, height_map: Tensor, buffer: Tensor, *extra: Tensor | None,
                    lookahead: Tensor | None = None, action_mask: Tensor | None = None) -> Tensor:
@@ -520,7 +536,7 @@ class PackingNet(nn.Module):
         with self._autocast(x):
             h = self.policy_trunk(x)
             v = h if self.value_trunk is None else self.value_trunk(x)
-            return self._logits(h, batch).to(x.dtype), self._value(v, batch).to(x.dtype)
+            return self._logits(h, batch, x).to(x.dtype), self._value(v, batch).to(x.dtype)
 
 
 def from_env(env: Any, config: NetConfig | str = "small", device: str | torch.device | None = None,

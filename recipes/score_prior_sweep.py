@@ -1,0 +1,96 @@
+"""Sweep the weight of ``best``'s ranking added to a cell's network logits, on generated sequences.
+
+A committed network gains ``best``'s ranking planes (``PackingNet.with_score_planes``)
+with ``score_prior`` = each weight: its logits plus that weight times the ranking, so
+0 is the network as it is and a large weight is ``best``. Each weight is played greedily
+on held-out generated sequences (the search sweep's seed, never Zhao's test files nor a
+seed an adoption rule spends) and paired against ``best`` and against the network::
+
+    python recipes/score_prior_sweep.py --cell cut2_k0_b3 --priors 4,8,16,32
+
+It prints a line per weight and merges them into ``--out`` (default
+``docs/studies/score_prior_sweep.json``, keyed by cell, weight, sequences and network).
+The weight a run starts from (``train.py --net-score-prior``) is chosen here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import tempfile
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
+
+from cell_results import CELLS, cell_env, file_digest  # noqa: E402
+
+from rlpack.atomic import write_json  # noqa: E402
+from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
+from rlpack.models import load_network, save_checkpoint  # noqa: E402
+
+HELD_OUT_SEED = 424242  # recipes/search_sweep.py's
+OUT = pathlib.Path("docs/studies/score_prior_sweep.json")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cell", required=True, choices=list(CELLS))
+    p.add_argument("--priors", default="4,8,16,32", help="comma-separated weights")
+    p.add_argument("--num", type=int, default=300, help="generated sequences")
+    p.add_argument("--seed", type=int, default=HELD_OUT_SEED)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=pathlib.Path, default=OUT, help="results file ('' = none)")
+    args = p.parse_args(argv)
+    try:
+        args.priors = [float(w) for w in args.priors.split(",")]
+    except ValueError:
+        p.error(f"--priors must be comma-separated numbers, got {args.priors!r}")
+    return args
+
+
+def _line(d: dict) -> str:
+    return f"{100 * d['mean']:+.2f} ± {100 * d['stderr']:.2f} ({d['wins']} / {d['ties']} / {d['losses']})"
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    set_threads(args.threads)
+    cell = CELLS[args.cell]
+    env = cell_env(cell)
+    data = load_dataset(cell.data, 0, args.num, seed=args.seed)
+    best = evaluate("best", data, **env)
+    alone = evaluate("network", data, policy_kwargs={"checkpoint": str(cell.network_path)}, **env)
+    print(f"{cell.name}: best {100 * best.summary()['mean']['utilization']:.2f}%, network "
+          f"{100 * alone.summary()['mean']['utilization']:.2f}%", flush=True)
+    digest = file_digest(cell.network_path)
+    with tempfile.TemporaryDirectory() as tmp:
+        for prior in args.priors:
+            path = pathlib.Path(tmp) / f"prior_{prior}.pt"
+            save_checkpoint(path, load_network(cell.network_path).with_score_planes("best", prior=prior))
+            blend = evaluate("network", data, policy_kwargs={"checkpoint": str(path)}, **env)
+            vs_best, vs_net = paired_difference(blend, best), paired_difference(blend, alone)
+            print(f"{cell.name} prior {prior:g}: {100 * blend.summary()['mean']['utilization']:.2f}%, "
+                  f"- best {_line(vs_best)}, - network {_line(vs_net)}", flush=True)
+            if str(args.out):
+                record(args.out, {"cell": cell.name, "score_prior": prior,
+                                  "sequences": f"{args.num} generated {cell.data}, seed {args.seed}",
+                                  "network": str(cell.network_path), "network_sha256": digest,
+                                  "best": best.summary()["mean"]["utilization"],
+                                  "network_alone": alone.summary()["mean"]["utilization"],
+                                  "blend": blend.summary()["mean"]["utilization"],
+                                  "blend_minus_best": vs_best, "blend_minus_network": vs_net})
+
+
+def record(path: pathlib.Path, row: dict) -> None:
+    """Merge ``row`` into the results file (same cell, weight, sequences and network replace)."""
+    doc = json.loads(path.read_text()) if path.exists() else {
+        "description": "recipes/score_prior_sweep.py: a committed network plus best's ranking "
+                       "times a weight, greedy, on held-out generated sequences", "rows": []}
+    key = ("cell", "score_prior", "sequences", "network", "network_sha256")
+    doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
+    write_json(path, doc)
+
+
+if __name__ == "__main__":
+    main()
