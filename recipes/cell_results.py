@@ -64,8 +64,8 @@ TEST = (1, 100)  # Zhao's sequences: the paper's protocol
 FURTHER = (101, 200)  # 200 further sequences of the same files
 ROWS = pathlib.Path("docs/results/cells.json")
 STUDY = pathlib.Path("docs/studies/cells.json")
-NETWORK_LABEL = "Trained network alone, greedy ({stages}; rlpack, {net} nets, CPU)"
-ALPHABPP_LABEL = "AlphaBPP network, greedy ({stages}; rlpack, {net} nets, CPU)"  # last stage: search loop
+NETWORK_LABEL = "Trained network alone, greedy ({stages}; rlpack, {net} nets{reads}, CPU)"
+ALPHABPP_LABEL = "AlphaBPP network, greedy ({stages}; rlpack, {net} nets{reads}, CPU)"  # last stage: search loop
 DESCRIPTION = ("Each cell's committed network (docs/results/networks/CELL.pt), trained on "
                "generated sequences of that data set only and selected on held-out generated "
                "ones; greedy, non-oracle. Paired figures against 'best' and on Zhao's sequences "
@@ -178,7 +178,7 @@ def record_summary(cell: Cell, record: dict) -> dict:
                "init_network": cfg.get("init_network"), "rl_stage": cfg.get("rl_iterations", 0) > 0,
                "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg),
                "search_oracle": bool(cfg.get("oracle")), "item_model": cfg.get("item_model"),
-               "net": net_size(record)}
+               "net": net_size(record), "reads": net_reads(record)}
     if record.get("train_seconds") is not None:
         summary["minutes"] = round(float(record["train_seconds"]) / 60, 1)
         summary["minutes_from"] = "network file"
@@ -188,23 +188,41 @@ def record_summary(cell: Cell, record: dict) -> dict:
 
 
 def net_size(record: dict) -> str:
-    """``"WIDTHxDEPTH"`` of a network file's net (its ``network`` entry, else its config),
-    and the heuristic it reads as input planes, if any.
+    """``"WIDTHxDEPTH"`` of a network file's net (its ``network`` entry, else its config).
 
     Examples:
         >>> net_size({"network": {"net_config": {"width": 128, "depth": 6}}})
         '128x6'
-        >>> net_size({"network": {"net_config": {"width": 64, "depth": 6, "score_planes": "best"}}})
-        '64x6 + best-ranking planes'
     """
+    net = _net_config(record)
+    return f"{net['width']}x{net['depth']}"
+
+
+def net_reads(record: dict) -> str:
+    """What a network file's net reads beyond the observation (a row label's words), or "".
+
+    Examples:
+        >>> net_reads({"network": {"net_config": {"width": 64, "depth": 6}}})
+        ''
+        >>> net_reads({"network": {"net_config": {"score_planes": "best", "score_prior": 16.0}}})
+        " reading best's ranking (16 x it on the logits)"
+    """
+    net = _net_config(record)
+    if not net.get("score_planes"):
+        return ""
+    prior = net.get("score_prior") or 0.0
+    return f" reading {net['score_planes']}'s ranking" + (f" ({prior:g} x it on the logits)" if prior else "")
+
+
+def _net_config(record: dict) -> dict:
     net = (record.get("network") or {}).get("net_config")
     if net is None:
         default, cfg = AlphaBPPConfig(), record.get("config", {})
         net = {"width": cfg.get("net_width", default.net_width),
                "depth": cfg.get("net_depth", default.net_depth),
-               "score_planes": cfg.get("net_score_planes", "")}
-    planes = net.get("score_planes")
-    return f"{net['width']}x{net['depth']}" + (f" + {planes}-ranking planes" if planes else "")
+               "score_planes": cfg.get("net_score_planes", ""),
+               "score_prior": cfg.get("net_score_prior", 0.0)}
+    return net
 
 
 def _command(cell: Cell, cfg: dict) -> str:
@@ -249,7 +267,8 @@ def _search_loop(summary: dict) -> str:
 def network_label(summary: dict) -> str:
     """The row's method name; "AlphaBPP" only when the last stage was the search loop."""
     label = ALPHABPP_LABEL if summary.get("search_updates") else NETWORK_LABEL
-    return label.format(stages=stages_label(summary), net=summary.get("net", "64x6"))
+    return label.format(stages=stages_label(summary), net=summary.get("net", "64x6"),
+                        reads=summary.get("reads", ""))
 
 
 def _drop_cell(rows: list[dict], prefix: str, cell: Cell, committed_only: bool = False,

@@ -112,6 +112,9 @@ def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the
     assert recipe["network_label"](rl).startswith("Trained network alone, greedy (supervised")
     assert recipe["network_label"](rl).endswith("; rlpack, 64x6 nets, CPU)")  # rows before the size
     assert recipe["network_label"]({**rl, "net": "128x6"}).endswith("; rlpack, 128x6 nets, CPU)")
+    reads = recipe["net_reads"]({"network": {"net_config": {"score_planes": "best", "score_prior": 16.0}}})
+    assert recipe["network_label"]({**rl, "reads": reads}).endswith(
+        "; rlpack, 64x6 nets reading best's ranking (16 x it on the logits), CPU)")
     search = {"init_network": "a.pt", "search_updates": 40, "earlier": {"rl_stage": True},
               "search_oracle": True}
     assert recipe["network_label"](search).startswith(
