@@ -307,21 +307,29 @@ class PackingNet(nn.Module):
             (torch.Size([63]), True)
         """
         shape = dataclasses.replace(self.shape, bin_size=tuple(int(s) for s in bin_size))
-        moved = PackingNet(shape, self.config)
         state = self.state_dict()
         bound = self.config.value_head == "linear" and shape.bin_size[:2] != self.shape.bin_size[:2]
-        if self.value_head is None:
-            moved.value_head = None
-            if self.value_trunk is None:
-                moved.value_trunk = None
-            moved.value_missing = self.value_missing
-        elif bound:
-            moved.value_head, moved.value_missing = None, self.shape.bin_size
+        if self.value_head is not None and bound:
             state = {k: v for k, v in state.items() if not k.startswith("value_head.")}
-        moved.load_state_dict(state)
+            return self._rebuilt(shape, self.config, state, value_missing=self.shape.bin_size)
+        return self._rebuilt(shape, self.config, state)
+
+    def _rebuilt(self, shape: EnvShape, config: NetConfig, state: dict,
+                 value_missing: tuple[int, int, int] | None = None) -> "PackingNet":
+        """A new network of ``shape`` and ``config`` holding ``state``, without a value
+        where this one has none (or, with ``value_missing``, without its head for that
+        reason), in this one's mode, device and precision."""
+        new = PackingNet(shape, config)
+        if self.value_head is None:
+            new.value_head, new.value_missing = None, self.value_missing
+            if self.value_trunk is None:
+                new.value_trunk = None
+        elif value_missing is not None:
+            new.value_head, new.value_missing = None, value_missing
+        new.load_state_dict(state)
         device = next(self.parameters()).device
-        return moved.to(device).train(self.training).set_precision(self.compute_dtype,
-                                                                   self.channels_last)
+        return new.to(device).train(self.training).set_precision(self.compute_dtype,
+                                                                 self.channels_last)
 
     def policy_only(self) -> "PackingNet":
         """This network without its value part (a new module sharing the policy's weights):
@@ -363,21 +371,13 @@ class PackingNet(nn.Module):
                              f"({self.config.score_planes!r})")
         config = dataclasses.replace(self.config, score_planes=name, score_rules=rules,
                                      score_prior=float(prior))
-        wide = PackingNet(self.shape, config)
         state = self.state_dict()
-        for key, target in wide.state_dict().items():
+        for key, target in PackingNet(self.shape, config).state_dict().items():
             if key in state and state[key].shape != target.shape:  # a first conv's weight
                 grown = torch.zeros_like(target)
                 grown[:, :state[key].shape[1]] = state[key]
                 state[key] = grown
-        if self.value_head is None:
-            wide.value_head, wide.value_missing = None, self.value_missing
-            if self.value_trunk is None and not self.config.shared_trunk:
-                wide.value_trunk = None
-        wide.load_state_dict(state)
-        device = next(self.parameters()).device
-        return wide.to(device).train(self.training).set_precision(self.compute_dtype,
-                                                                  self.channels_last)
+        return self._rebuilt(self.shape, config, state)
 
     # ------------------------------------------------------------- precision
     def set_precision(self, dtype: torch.dtype | None,
