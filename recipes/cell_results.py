@@ -52,6 +52,7 @@ from rlpack.algorithms.alphabpp import AlphaBPPConfig
 from rlpack.algorithms.cells import CELLS, Cell, cell_config
 from rlpack.atomic import write_json
 from rlpack.data import make_sequences
+from rlpack.distributed import evaluate_split
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads, versions
 from rlpack.models import load_checkpoint
 from rlpack.models.precision import resolve_precision
@@ -333,10 +334,11 @@ def search_kwargs(cell: Cell, network_path: pathlib.Path, simulations: int, item
 
 def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                network_path: pathlib.Path | None = None,
-               items: str = "training", root_selection: str = "puct") -> dict:
+               items: str = "training", root_selection: str = "puct", workers: int = 1) -> dict:
     """Network alone (test + further, paired with ``best`` and, when it continued from
     another network, with that one) and, optionally, under search (``root_selection``:
-    a key of :data:`SEARCHES`)."""
+    a key of :data:`SEARCHES`; its sequences split across ``workers`` Ray processes when
+    more than one, :func:`rlpack.distributed.evaluate_split`)."""
     network_path = network_path or cell.network_path
     env = cell_env(cell)
     net = {"checkpoint": str(network_path)}
@@ -372,8 +374,9 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
         print(line, flush=True)
     if simulations:
         key, setting = search_key(root_selection, items), search_setting(root_selection, cell.name)
-        search = evaluate("mcts", test_data, policy_kwargs=search_kwargs(
-            cell, network_path, simulations, item_model(cell, items), **setting), **env)
+        kwargs = search_kwargs(cell, network_path, simulations, item_model(cell, items), **setting)
+        search = (evaluate_split("mcts", test_data, workers, policy_kwargs=kwargs, **env)
+                  if workers > 1 else evaluate("mcts", test_data, policy_kwargs=kwargs, **env))
         out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
                     "setting": setting, "result": _cell_stats(search),
                     "search_minus_network": paired_difference(search, test_alone)}
@@ -458,18 +461,22 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--network", type=pathlib.Path, default=None,
                    help="score this network file in the cell's place (one --cells only)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--workers", type=int, default=1,
+                   help="split the search's sequences across N Ray processes, one thread each")
     args = p.parse_args(argv)
     if args.network is not None and len(args.cells) != 1:
         p.error("--network scores one cell: name it with --cells")
     if args.network is not None and args.simulations:
         p.error("--simulations scores the cell's committed network; drop --network")
+    if args.workers < 1:
+        p.error(f"--workers must be >= 1, got {args.workers}")
     if args.network is not None and not args.network.is_file():
         p.error(f"--network {args.network}: no such file")
     set_threads(args.threads)
     command = "python recipes/cell_results.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     for name in args.cells:
         record(score_cell(CELLS[name], args.simulations, args.runs, args.network,
-                          args.item_model, args.root_selection), command)
+                          args.item_model, args.root_selection, args.workers), command)
     print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
 
 
