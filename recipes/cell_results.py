@@ -17,7 +17,9 @@ uniformly.
 ``--root-selection halving`` runs the same search with sequential halving at the root
 (:data:`HALVING`, the setting chosen with ``recipes/search_sweep.py`` on generated
 sequences, or a cell's own choice in :data:`HALVING_BY_CELL`) in its own row, beside the
-paper's PUCT row.
+paper's PUCT row. ``--workers N`` splits the search's 100 sequences across N Ray
+processes, one thread each (:func:`rlpack.distributed.evaluate_split`; the search draws
+its random numbers per part, so a split run is another sample of the same search).
 
 Rows (network alone; search) go to ``docs/results/cells.json`` (the rows format of
 ``recipes/results_table.py``, merged cell by cell), the paired figures and each run's
@@ -32,7 +34,7 @@ it started from, on both sets, and its training summary keeps the earlier run's 
 e.g. a search-loop run's network before it replaces the committed one)::
 
     python recipes/cell_results.py                              # all cells, no search
-    python recipes/cell_results.py --cells cut2_k0_b3 --simulations 100
+    python recipes/cell_results.py --cells cut2_k0_b3 --simulations 100 --workers 2
     python recipes/cell_results.py --cells cut2_k0_b1 --simulations 100 --root-selection halving
     python recipes/cell_results.py --cells cut1_k0_b1 --network runs/search_cut1_k0_b1/network_best.pt
 """

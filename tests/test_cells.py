@@ -323,3 +323,9 @@ def test_a_candidate_over_the_size_limit_is_refused_until_written_compact(tmp_pa
     assert small.stat().st_size < limit / 2
     recipe["adopt"](cell, small, networks, max_bytes=limit)
     assert load_network(networks / "cut2_k1_b1.pt").value_missing == "policy-only"
+
+
+def test_cell_results_refuses_a_worker_count_below_one(capsys):
+    with pytest.raises(SystemExit):
+        _cell_results()["main"](["--cells", "cut1_k0_b1", "--workers", "0"])
+    assert "--workers must be >= 1, got 0" in capsys.readouterr().err
