@@ -46,16 +46,15 @@ def config(algo: str, run_dir: pathlib.Path, **overrides):
 def local_ray():
     import ray
 
-    # Ray starts workers at nice 15: beside other jobs on these 2 cores they would starve
-    before = os.environ.get("RAY_worker_niceness")
-    os.environ["RAY_worker_niceness"] = "0"
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # the package's local runtime: workers at the caller's priority (Ray's default is nice 15)
+    ray.init(**{**distributed.local_runtime_config("", 2), "num_cpus": 2, "log_to_driver": False})
     yield ray
     ray.shutdown()
-    if before is None:
-        os.environ.pop("RAY_worker_niceness")
-    else:
-        os.environ["RAY_worker_niceness"] = before
+
+
+@needs_ray
+def test_local_runtime_workers_run_at_the_callers_priority(local_ray):
+    assert local_ray.get(local_ray.remote(lambda: os.nice(0)).remote()) == os.nice(0)
 
 
 def recording(algo) -> list:

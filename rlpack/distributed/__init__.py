@@ -65,10 +65,18 @@ def require_ray(what: str = "this") -> Any:
 
 def local_runtime_config(address: str, workers: int) -> dict[str, Any]:
     """``ray.init`` arguments: join ``address`` (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``),
-    or with ``""`` start a local runtime with at least ``workers`` CPU slots (no dashboard)."""
+    or with ``""`` start a local runtime with at least ``workers`` CPU slots (no dashboard),
+    whose workers run at the caller's priority: Ray's default renices them to 15, so beside
+    any other job on the machine (a training run) they would get almost no CPU.
+
+    Examples:
+        >>> local_runtime_config("", 2)["_system_config"]
+        {'worker_niceness': 0}
+    """
     if address:
         return {"address": address}
-    return {"num_cpus": max(int(workers), os.cpu_count() or 1), "include_dashboard": False}
+    return {"num_cpus": max(int(workers), os.cpu_count() or 1), "include_dashboard": False,
+            "_system_config": {"worker_niceness": 0}}
 
 
 @contextlib.contextmanager
