@@ -347,12 +347,9 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
     training = training_summary(cell, network_path, runs)
     digest = file_digest(network_path)
     previous = _study().get("cells", {}).get(cell.name, {})
-    logs_gone = "minutes" not in training or "minutes_from" in training
-    if previous.get("network_sha256") == digest and logs_gone:
-        training = previous["training"]  # same network, its run's logs are gone: keep them
     start = pathlib.Path(training.get("init_network") or "")
-    if training.get("init_network") and previous.get("network_sha256") == _file_digest_or(start):
-        training["earlier"] = previous["training"]  # its logs' record is the richer one
+    training = carried_training(training, previous, digest,
+                                _file_digest_or(start) if training.get("init_network") else None)
     out: dict = {"cell": cell.name, "network": str(network_path), "network_sha256": digest,
                  "training": training, "committed": network_path == cell.network_path}
     for part, (first, num) in (("test", TEST), ("further", FURTHER)):
@@ -385,6 +382,32 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
         print(f"{cell.name}  search ({root_selection}): {search.summary()['mean']['utilization']:.4f} "
               f"paired vs network {out[key]['search_minus_network']['mean'] * 100:+.2f}", flush=True)
     return out
+
+
+def carried_training(training: dict, previous: dict, digest: str, start_digest: str | None) -> dict:
+    """The training summary to record: ``training`` (just read from the network file and
+    its run's logs) with what the cell's previous record (``previous``) knew that they no
+    longer tell. The same network (``digest``) with its run's logs gone: the previous
+    summary whole; the same network: the previous ``earlier`` (read from the earlier runs'
+    logs while they were there; the file's own record has fewer fields); a network
+    continued from the one scored before (``start_digest``): that one's summary as
+    ``earlier``.
+
+    Examples:
+        >>> old = {"network_sha256": "a", "training": {"minutes": 5, "earlier": {"rl_updates": 9}}}
+        >>> carried_training({"minutes": 7, "earlier": {"minutes_from": "network file"}}, old, "a", None)
+        {'minutes': 7, 'earlier': {'rl_updates': 9}}
+        >>> carried_training({"minutes": 3, "init_network": "s.pt"}, old, "b", "a")["earlier"]["minutes"]
+        5
+    """
+    same = previous.get("network_sha256") == digest
+    if same and ("minutes" not in training or "minutes_from" in training):
+        return previous["training"]
+    if same and "earlier" in previous.get("training", {}):
+        return {**training, "earlier": previous["training"]["earlier"]}
+    if start_digest is not None and previous.get("network_sha256") == start_digest:
+        return {**training, "earlier": previous["training"]}
+    return training
 
 
 def _study() -> dict:

@@ -329,3 +329,15 @@ def test_cell_results_refuses_a_worker_count_below_one(capsys):
     with pytest.raises(SystemExit):
         _cell_results()["main"](["--cells", "cut1_k0_b1", "--workers", "0"])
     assert "--workers must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_cell_results_rescoring_the_same_network_keeps_what_earlier_logs_told():
+    """Adding a search row re-reads the network's training: the earlier run's summary read
+    from its logs (RL updates, curve) is kept, not replaced by the file's thinner record."""
+    carried = _cell_results()["carried_training"]
+    old = {"network_sha256": "n1", "training": {"minutes": 5.0, "earlier": {"rl_updates": 500}}}
+    now = {"minutes": 5.0, "earlier": {"minutes": 75.4, "minutes_from": "network file"}}
+    assert carried(now, old, "n1", "s0")["earlier"] == {"rl_updates": 500}
+    assert carried({"minutes_from": "network file"}, old, "n1", None) == old["training"]  # logs gone
+    assert carried({"minutes": 1.0}, old, "n2", "n1")["earlier"] == old["training"]  # continued
+    assert carried({"minutes": 1.0}, old, "n2", "n0") == {"minutes": 1.0}  # unrelated
