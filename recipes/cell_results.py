@@ -339,8 +339,8 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                items: str = "training", root_selection: str = "puct", workers: int = 1) -> dict:
     """Network alone (test + further, paired with ``best`` and, when it continued from
     another network, with that one) and, optionally, under search (``root_selection``:
-    a key of :data:`SEARCHES`; its sequences split across ``workers`` Ray processes when
-    more than one, :func:`rlpack.distributed.evaluate_split`)."""
+    a key of :data:`SEARCHES`; its sequences split across ``workers`` Ray processes,
+    :func:`rlpack.distributed.evaluate_split`, when more than one)."""
     network_path = network_path or cell.network_path
     env = cell_env(cell)
     net = {"checkpoint": str(network_path)}
@@ -374,8 +374,7 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
     if simulations:
         key, setting = search_key(root_selection, items), search_setting(root_selection, cell.name)
         kwargs = search_kwargs(cell, network_path, simulations, item_model(cell, items), **setting)
-        search = (evaluate_split("mcts", test_data, workers, policy_kwargs=kwargs, **env)
-                  if workers > 1 else evaluate("mcts", test_data, policy_kwargs=kwargs, **env))
+        search = evaluate_split("mcts", test_data, workers, policy_kwargs=kwargs, **env)
         out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
                     "setting": setting, "result": _cell_stats(search),
                     "search_minus_network": paired_difference(search, test_alone)}

@@ -52,7 +52,6 @@ import time
 from rlpack.cli import check_device, check_output_dir
 from rlpack.envs import PackingEnv
 from rlpack.evaluation import (
-    evaluate,
     paired_difference,
     set_threads,
     load_dataset,
@@ -210,13 +209,11 @@ def check_plans(path: pathlib.Path, rules: str) -> int:
 
 def run_policy(args: argparse.Namespace, policy: str, data, policy_kwargs: dict, **kwargs):
     """:func:`rlpack.evaluation.evaluate` here, or split across Ray workers with
-    ``--workers`` > 1 or ``--ray-address`` (:func:`rlpack.distributed.evaluate_split`)."""
-    if args.workers > 1 or args.ray_address:
-        from rlpack.distributed import evaluate_split
+    ``--workers`` > 1 or ``--ray-address`` (:func:`rlpack.distributed.evaluate_split` decides)."""
+    from rlpack.distributed import evaluate_split
 
-        return evaluate_split(policy, data, args.workers, address=args.ray_address,
-                              policy_kwargs=policy_kwargs or None, **kwargs)
-    return evaluate(policy, data, policy_kwargs=policy_kwargs or None, **kwargs)
+    return evaluate_split(policy, data, args.workers, address=args.ray_address,
+                          policy_kwargs=policy_kwargs or None, **kwargs)
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -23,7 +23,7 @@ from rlpack.distributed import RayNotInstalledError, WorkerLostError
 from rlpack.distributed.collector import GENERATOR_STREAM_STRIDE, HIDDEN_KEYS, worker_stream_start
 from rlpack.distributed.evaluation import split_dataset
 from rlpack.envs import PackingEnv
-from rlpack.evaluation import load_dataset
+from rlpack.evaluation import evaluate, load_dataset
 from rlpack.training import load_checkpoint
 from rlpack.training.loop import train
 
@@ -96,6 +96,9 @@ def test_without_ray_the_error_says_how_to_install(monkeypatch, tmp_path):
         make_algorithm("acktr", config("acktr", tmp_path, collector="ray", workers=2))
     with pytest.raises(RayNotInstalledError, match="not installed"):
         distributed.evaluate_split("best", load_dataset("cut1", num=2), 2)
+    # one worker and no cluster: nothing to split, evaluated here without Ray
+    one = distributed.evaluate_split("best", load_dataset("cut1", num=2), 1)
+    assert torch.equal(one.utilization, evaluate("best", load_dataset("cut1", num=2)).utilization)
 
 
 def test_worker_streams_are_disjoint_blocks():

@@ -60,18 +60,21 @@ def evaluate_split(policy: str, dataset: Dataset, workers: int, *, address: str 
         policy: a policy name (:func:`rlpack.policies.make_policy`); its arguments go in
             ``policy_kwargs``.
         dataset: the sequences.
-        workers: Ray tasks (parts of the data set), one CPU each.
+        workers: Ray tasks (parts of the data set), one CPU each; 1 with no ``address``:
+            nothing to split, ``evaluate`` here (no Ray needed).
         address: Ray address to join; ``""`` uses a running runtime or starts a local one.
         **kwargs: :func:`~rlpack.evaluation.evaluate`'s keyword arguments (``progress``
-            is ignored).
+            is ignored across workers).
 
     Raises:
-        RayNotInstalledError: Ray is not installed.
+        RayNotInstalledError: Ray is not installed (and Ray is needed).
         ValueError: ``policy`` is not a name.
     """
     if not isinstance(policy, str):
         raise ValueError(f"evaluate_split takes a policy name (built in each worker), got "
                          f"{type(policy).__name__}")
+    if workers == 1 and not address:
+        return evaluate(policy, dataset, **kwargs)
     ray = require_ray("--workers / --ray-address")
     kwargs.pop("progress", None)
     start = time.perf_counter()
