@@ -173,13 +173,15 @@ def training_summary(cell: Cell, network_path: pathlib.Path, runs: pathlib.Path)
 
 def record_summary(cell: Cell, record: dict) -> dict:
     """:func:`training_summary`'s fields from a network file's own record alone (its
-    config, frames, ``train_seconds``), and its start's record as ``earlier`` when the
+    config, frames, ``train_seconds``, the ``command`` that wrote it when it was not
+    ``train.py``), and its start's record as ``earlier`` when the
     run began from another network (``rlpack.algorithms.common.network_record``)."""
     cfg = record.get("config", {})
     summary = {"frames": record.get("frames"), "search_updates": record.get("updates"),
                "run_dir": cfg.get("run_dir"), "pretrain_teacher": cfg.get("pretrain_teacher"),
                "init_network": cfg.get("init_network"), "rl_stage": cfg.get("rl_iterations", 0) > 0,
-               "precision": cfg.get("precision") or "float32", "command": _command(cell, cfg),
+               "precision": cfg.get("precision") or "float32",
+               "command": record.get("command") or _command(cell, cfg),
                "search_oracle": bool(cfg.get("oracle")), "item_model": cfg.get("item_model"),
                "net": net_size(record), "reads": net_reads(record)}
     if record.get("train_seconds") is not None:

@@ -11,6 +11,14 @@ seed an adoption rule spends) and paired against ``best`` and against the networ
 It prints a line per weight and merges them into ``--out`` (default
 ``docs/studies/score_prior_sweep.json``, keyed by cell, weight, sequences and network).
 The weight a run starts from (``train.py --net-score-prior``) is chosen here.
+
+``--write FILE`` (one weight) writes that blend as a network file instead of playing
+it: the committed network's record travels with it as ``earlier`` (its stages, minutes,
+frames), its ``config`` names the start (``init_network``) and the weight, and its
+``command`` is the line that wrote it, so a blend confirmed by a rule can be adopted
+(``adopt_network.py``) and its rows say how it was made::
+
+    python recipes/score_prior_sweep.py --cell cut1_k0_b1 --priors 4 --write /tmp/blend.pt
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from cell_results import CELLS, cell_env, file_digest  # noqa: E402
 
 from rlpack.atomic import write_json  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
+from rlpack.algorithms.common import network_record  # noqa: E402
 from rlpack.models import load_network, save_checkpoint  # noqa: E402
 
 HELD_OUT_SEED = 424242  # recipes/search_sweep.py's
@@ -41,12 +50,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=HELD_OUT_SEED)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=pathlib.Path, default=OUT, help="results file ('' = none)")
+    p.add_argument("--write", type=pathlib.Path, default=None, metavar="FILE",
+                   help="write the blend of the one weight in --priors to FILE, play nothing")
     args = p.parse_args(argv)
     try:
         args.priors = [float(w) for w in args.priors.split(",")]
     except ValueError:
         p.error(f"--priors must be comma-separated numbers, got {args.priors!r}")
+    if args.write is not None and len(args.priors) != 1:
+        p.error(f"--write takes one weight in --priors, got {len(args.priors)}")
     return args
+
+
+def write_blend(network: pathlib.Path, prior: float, path: pathlib.Path, command: str = "") -> pathlib.Path:
+    """The network file at ``network`` plus ``prior`` times ``best``'s ranking on its
+    logits, written to ``path`` with ``network``'s record as ``earlier`` (no training:
+    zero frames and seconds of its own)."""
+    net = load_network(network).with_score_planes("best", prior=prior)
+    config = {"init_network": str(network), "net_score_planes": "best", "net_score_prior": prior,
+              "rl_iterations": 0}
+    return save_checkpoint(path, net, algorithm="score-prior blend", frames=0, train_seconds=0.0,
+                           config=config, earlier=network_record(network), command=command)
 
 
 def _line(d: dict) -> str:
@@ -57,6 +81,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     set_threads(args.threads)
     cell = CELLS[args.cell]
+    if args.write is not None:
+        command = (f"python recipes/score_prior_sweep.py --cell {cell.name} --priors {args.priors[0]:g} "
+                   f"--write {args.write}")
+        print(f"wrote {write_blend(cell.network_path, args.priors[0], args.write, command)}")
+        return
     env = cell_env(cell)
     data = load_dataset(cell.data, 0, args.num, seed=args.seed)
     best = evaluate("best", data, **env)
@@ -67,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for prior in args.priors:
             path = pathlib.Path(tmp) / f"prior_{prior}.pt"
-            save_checkpoint(path, load_network(cell.network_path).with_score_planes("best", prior=prior))
+            write_blend(cell.network_path, prior, path)
             blend = evaluate("network", data, policy_kwargs={"checkpoint": str(path)}, **env)
             vs_best, vs_net = paired_difference(blend, best), paired_difference(blend, alone)
             print(f"{cell.name} prior {prior:g}: {100 * blend.summary()['mean']['utilization']:.2f}%, "

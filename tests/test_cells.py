@@ -341,3 +341,25 @@ def test_cell_results_rescoring_the_same_network_keeps_what_earlier_logs_told():
     assert carried({"minutes_from": "network file"}, old, "n1", None) == old["training"]  # logs gone
     assert carried({"minutes": 1.0}, old, "n2", "n1")["earlier"] == old["training"]  # continued
     assert carried({"minutes": 1.0}, old, "n2", "n0") == {"minutes": 1.0}  # unrelated
+
+
+def test_a_written_blend_is_the_swept_network_and_says_how_it_was_made(capsys, tmp_path):
+    """``score_prior_sweep.py --write`` writes the weight's blend (the weights the sweep
+    plays) with the committed network's record as ``earlier`` and its own command, so the
+    rows of an adopted blend name both; it takes one weight only."""
+    import runpy
+
+    ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
+    cell, path = CELLS["rs_k0_b1"], tmp_path / "blend.pt"
+    ns["main"](["--cell", cell.name, "--priors", "4", "--write", str(path)])
+    assert f"wrote {path}" in capsys.readouterr().out
+    blend, swept = load_network(path), load_network(cell.network_path).with_score_planes("best", prior=4)
+    assert blend.config == swept.config
+    assert all(torch.equal(a, b) for a, b in zip(blend.state_dict().values(), swept.state_dict().values()))
+    summary = _cell_results()["record_summary"](cell, torch.load(path, weights_only=False))
+    assert summary["command"].startswith(f"python recipes/score_prior_sweep.py --cell {cell.name} --priors 4")
+    assert summary["init_network"] == str(cell.network_path) and summary["frames"] == 0
+    assert summary["earlier"]["rl_stage"] and "4 x it on the logits" in summary["reads"]
+    with pytest.raises(SystemExit):
+        ns["parse_args"](["--cell", cell.name, "--priors", "4,8", "--write", str(path)])
+    assert "--write takes one weight" in capsys.readouterr().err

@@ -264,7 +264,8 @@ class EpisodeWindow:
 
 # ----------------------------------------------------------------------------- algorithm
 #: the entries of a network file that describe how it was made (no weights)
-RECORD_KEYS = ("algorithm", "frames", "updates", "config", "train_seconds", "iterations", "earlier")
+RECORD_KEYS = ("algorithm", "frames", "updates", "config", "train_seconds", "iterations", "earlier",
+               "command")
 
 
 def network_record(path: str | os.PathLike) -> dict[str, Any]:
