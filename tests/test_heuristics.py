@@ -179,6 +179,38 @@ def test_best_preference_ranks_its_candidates_and_peaks_at_its_pick():
     assert h.preference(one)[0].tolist() == [1.0] + [0.0] * 15
 
 
+@pytest.mark.parametrize("buffer_size, rotations, data, options", [
+    (1, 0, "cut1", {}), (1, 1, "cut2", {}), (3, 0, "rs", {}), (2, 5, "cut2", {}),
+    (3, 1, "rs", {"weights": {"gap": 0, "wells": 0, "volume": 2.0}, "top_k": 4}),
+    (2, 0, "rs", {"top_k": 1}),
+])
+def test_compiled_best_ranking_equals_the_torch_path(buffer_size, rotations, data, options):
+    """The numba ranking (both stages in one pass, :mod:`rlpack.heuristics.best_kernel`)
+    gives the torch path's candidates, scores (bit for bit), ranking and pick on states of
+    random play, across buffer sizes, rotations, weights and ``top_k``."""
+    env = PackingEnv(batch_size=6, buffer_size=buffer_size, rotations=rotations, generator=data,
+                     seed=7 * buffer_size + rotations)
+    fast = BestScore.from_env(env, backend="numba", **options)
+    slow = BestScore.from_env(env, backend="torch", **options)
+    g = torch.Generator().manual_seed(0)
+    td, checked = env.reset(), 0
+    for step in range(14):
+        if step % 3 == 0:
+            (cf, vf), (cs, vs) = fast.ranked_candidates(td), slow.ranked_candidates(td)
+            finite = torch.isfinite(vs)
+            assert torch.equal(torch.isfinite(vf), finite)
+            assert torch.equal(cf[finite], cs[finite]) and torch.equal(vf[finite], vs[finite])
+            assert torch.equal(fast.preference(td), slow.preference(td))
+            live = td["action_mask"].any(-1)
+            assert torch.equal(fast(td.clone())["action"][live], slow(td.clone())["action"][live])
+            checked += int(live.sum())
+        mask = td["action_mask"].float() + 1e-12
+        td = step_mdp(env.step(td.set("action", torch.multinomial(mask, 1, generator=g).squeeze(1))))
+        if td["done"].all():
+            break
+    assert checked >= 12
+
+
 def test_best_rejects_unknown_weights():
     with pytest.raises(ValueError, match="unknown weights"):
         BestScore(weights={"heigth": 1.0})

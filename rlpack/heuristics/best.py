@@ -11,9 +11,10 @@ from torch import Tensor
 from rlpack.data.generators import resolve_size_range
 from rlpack.envs import core
 from rlpack.envs.rules import SupportRule
+from rlpack.heuristics import best_kernel
 from rlpack.heuristics.base import Heuristic
 from rlpack.heuristics.features import PlacementFeatures
-from rlpack.heuristics.lookahead import capacity, lowest_stable_rest
+from rlpack.heuristics.lookahead import _types, capacity, lowest_stable_rest, rule_table
 
 __all__ = ["BestScore"]
 
@@ -97,6 +98,10 @@ class BestScore(Heuristic):
     def ranked_candidates(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
         """Stage 1's ``top_k`` candidates and their two-stage scores (lower is better).
 
+        On the CPU with numba (``backend`` ``"auto"`` or ``"numba"``) both stages run in one
+        compiled pass per row (:mod:`rlpack.heuristics.best_kernel`, the same numbers);
+        ``backend="torch"`` builds them from torch ops, on any device.
+
         Returns:
             ``(candidates, value)``: ``[N, K]`` flat actions (stage 1's order) and their
             ``[N, K]`` float64 scores; infeasible candidates (fewer than ``K`` feasible
@@ -108,9 +113,15 @@ class BestScore(Heuristic):
         H = self.bin_size[2]
         wt = self.weights
         f = self._features(tensordict)
+        if self._compiled(hm):
+            return best_kernel.ranked_candidates_numba(
+                hm, f.sizes, mask, _tie_break(mask.shape[-1], hm.device), H, f.num_orientations,
+                self.top_k, [wt[k] for k in ("z", "gap", "contact", "volume", "flush")],
+                [wt[k] for k in ("capacity", "wells", "buffer_fit")], rule_table(self.rules, W * L),
+                _types(int(self.size_range[0]), int(self.size_range[1]), self.rotations,
+                       self.capacity_sides))
         score = torch.broadcast_to(self.greedy_score(f), (N, f.sizes.shape[1], W, L)).flatten(1)
-        # a tiny index term makes equal scores distinct, so the top-k set is deterministic
-        score = score + 1e-9 * torch.arange(score.shape[1], device=score.device) / score.shape[1]
+        score = score + _tie_break(score.shape[1], score.device)
         score = score.masked_fill(~mask, float("inf"))
         K = min(self.top_k, score.shape[1])
         best = score.topk(K, dim=1, largest=False)  # sorted, ascending
@@ -127,6 +138,14 @@ class BestScore(Heuristic):
                 fit = self._buffer_fit(after, tensordict.get("buffer"), slot)
                 value = value - wt["buffer_fit"] * fit
         return candidates, value
+
+    def _compiled(self, height_map: Tensor) -> bool:
+        """Whether :meth:`ranked_candidates` runs compiled (numba, CPU) for this backend."""
+        if self.backend == "torch" or height_map.device.type != "cpu":
+            return False
+        if self.backend == "numba" and not best_kernel.available():
+            raise RuntimeError("backend='numba' requested but numba is not installed")
+        return best_kernel.available()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         candidates, value = self.ranked_candidates(tensordict)
@@ -182,6 +201,12 @@ class BestScore(Heuristic):
         other = buffer.ne(0).any(-1)[:, None, :] & (torch.arange(b, device=slot.device) != slot[..., None])
         count = other.sum(-1).clamp(min=1)
         return ((fits & other).sum(-1) / count).double()
+
+
+def _tie_break(actions: int, device: torch.device) -> Tensor:
+    """``[A]``: a tiny index term that makes equal stage-1 scores distinct, so the top-k
+    set is deterministic (float32, as first written, then float64)."""
+    return (1e-9 * torch.arange(actions, device=device) / actions).double()
 
 
 def _well_volume(height_maps: Tensor, height: int) -> Tensor:
