@@ -294,3 +294,21 @@ def test_registry_errors_and_extension():
             register_policy("test-dblf", FirstFit.from_env)
     finally:
         del POLICIES["test-dblf"]
+
+
+def test_compiled_ranking_docstring_and_its_benchmark_agree_with_the_ops_path(tmp_path):
+    """The kernel module's example runs; the ranking benchmark's rows say fused and
+    ``fused=False`` gave the same ranking, and it writes its results file."""
+    import doctest
+    import json
+
+    from rlpack.bench import ranking
+    from rlpack.heuristics import best_kernel
+
+    assert doctest.testmod(best_kernel).failed == 0
+    row = ranking.measure_ranking(1, 1, 2, steps=2)
+    assert row["equal"] and row["ms_fused"] > 0 and row["ms_ops"] > 0
+    out = tmp_path / "ranking.json"
+    ranking.main(["--quick", "--skip-search", "--out", str(out)])
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 6 and all(r["equal"] for r in rows)

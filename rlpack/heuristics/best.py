@@ -53,6 +53,9 @@ class BestScore(Heuristic):
             the bin, :func:`rlpack.data.resolve_size_range`); ``None``: the generators'
             default for this bin, ``(2, 5)`` at 10. The capacity counts at most
             :attr:`capacity_sides` evenly spaced sides per axis (all of ``2..5``).
+        fused: on the CPU with numba, run both stages in one compiled pass per row
+            (:mod:`rlpack.heuristics.best_kernel`; the same numbers). ``False`` builds
+            them from batched ops (the reference path, on any device).
     """
 
     name = "best"
@@ -63,8 +66,9 @@ class BestScore(Heuristic):
     def __init__(self, bin_size: Sequence[int] = (10, 10, 10), rotations: int = 0,
                  backend: str = "auto", rules: str | SupportRule = "paper",
                  weights: dict[str, float] | None = None, top_k: int = 16,
-                 size_range: Sequence[int] | Sequence[float] | None = None):
+                 size_range: Sequence[int] | Sequence[float] | None = None, fused: bool = True):
         super().__init__(bin_size, rotations, backend, rules)
+        self.fused = bool(fused)
         unknown = set(weights or {}) - set(self.default_weights)
         if unknown:
             raise ValueError(f"unknown weights {sorted(unknown)}; known: {sorted(self.default_weights)}")
@@ -98,9 +102,9 @@ class BestScore(Heuristic):
     def ranked_candidates(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
         """Stage 1's ``top_k`` candidates and their two-stage scores (lower is better).
 
-        On the CPU with numba (``backend`` ``"auto"`` or ``"numba"``) both stages run in one
-        compiled pass per row (:mod:`rlpack.heuristics.best_kernel`, the same numbers);
-        ``backend="torch"`` builds them from torch ops, on any device.
+        On the CPU with numba (``backend`` ``"auto"`` or ``"numba"``, ``fused``) both stages
+        run in one compiled pass per row (:mod:`rlpack.heuristics.best_kernel`, the same
+        numbers); otherwise they are built from batched ops (with the backend's kernels).
 
         Returns:
             ``(candidates, value)``: ``[N, K]`` flat actions (stage 1's order) and their
@@ -141,7 +145,7 @@ class BestScore(Heuristic):
 
     def _compiled(self, height_map: Tensor) -> bool:
         """Whether :meth:`ranked_candidates` runs compiled (numba, CPU) for this backend."""
-        if self.backend == "torch" or height_map.device.type != "cpu":
+        if not self.fused or self.backend == "torch" or height_map.device.type != "cpu":
             return False
         if self.backend == "numba" and not best_kernel.available():
             raise RuntimeError("backend='numba' requested but numba is not installed")
