@@ -14,7 +14,7 @@ from rlpack.envs.rules import SupportRule
 from rlpack.heuristics import best_kernel
 from rlpack.heuristics.base import Heuristic
 from rlpack.heuristics.features import PlacementFeatures
-from rlpack.heuristics.lookahead import _types, capacity, lowest_stable_rest, rule_table
+from rlpack.heuristics.lookahead import capacity, capacity_types, lowest_stable_rest, rule_table
 
 __all__ = ["BestScore"]
 
@@ -122,7 +122,7 @@ class BestScore(Heuristic):
                 hm, f.sizes, mask, _tie_break(mask.shape[-1], hm.device), H, f.num_orientations,
                 self.top_k, [wt[k] for k in ("z", "gap", "contact", "volume", "flush")],
                 [wt[k] for k in ("capacity", "wells", "buffer_fit")], rule_table(self.rules, W * L),
-                _types(int(self.size_range[0]), int(self.size_range[1]), self.rotations,
+                capacity_types(int(self.size_range[0]), int(self.size_range[1]), self.rotations,
                        self.capacity_sides))
         score = torch.broadcast_to(self.greedy_score(f), (N, f.sizes.shape[1], W, L)).flatten(1)
         score = score + _tie_break(score.shape[1], score.device)

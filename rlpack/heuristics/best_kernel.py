@@ -269,7 +269,7 @@ def ranked_candidates_numba(height_map: Tensor, sizes: Tensor, mask: Tensor, tie
         stage1_weights: float64 ``(z, gap, contact, volume, flush)``.
         stage2_weights: float64 ``(capacity, wells, buffer_fit)``.
         table: ``rule_table(rule, W * L)``.
-        types: :func:`rlpack.heuristics.lookahead._types` of the capacity's item types.
+        types: :func:`rlpack.heuristics.lookahead.capacity_types` of the capacity's item types.
 
     Returns:
         ``(candidates, value)``, ``[N, K]`` int64 and float64, as

@@ -35,7 +35,7 @@ try:
 except ImportError:  # pragma: no cover
     _numba = None
 
-__all__ = ["capacity", "lowest_stable_rest", "rule_table"]
+__all__ = ["capacity", "capacity_types", "lowest_stable_rest", "rule_table"]
 
 
 def rule_table(rule: str | SupportRule, max_area: int) -> Tensor:
@@ -199,7 +199,7 @@ def capacity(height_maps: Tensor, height: int, rule: str | SupportRule = "paper"
     Returns:
         ``[B]`` float32 in [0, 1].
     """
-    footprints, pair_footprint, pair_height, incidence = _types(
+    footprints, pair_footprint, pair_height, incidence = capacity_types(
         int(size_range[0]), int(size_range[1]), int(rotations), sides)
     rest = lowest_stable_rest(height_maps, footprints, height, rule, backend)  # [B, F]
     dev = rest.device
@@ -210,8 +210,8 @@ def capacity(height_maps: Tensor, height: int, rule: str | SupportRule = "paper"
 
 
 @lru_cache(maxsize=16)
-def _types(lo: int, hi: int, rotations: int, count: int | None = None
-           ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def capacity_types(lo: int, hi: int, rotations: int, count: int | None = None
+                   ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """The item types ``{lo..hi}^3`` (at most ``count`` sides per axis) as (footprint, height) pairs.
 
     Returns the distinct footprints ``[F, 2]``, for each distinct oriented (footprint,
