@@ -27,57 +27,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from rlpack.heuristics.lookahead import _column_max, _lowest
+
 try:
     import numba as _numba
 except ImportError:  # pragma: no cover
     _numba = None
 
 __all__ = ["ranked_candidates_numba", "available"]
-
-
-def _column_max(after, widest, cmax):  # pragma: no cover - jitted
-    """``cmax[w, x, y]``: the max of ``after[x .. x + w - 1, y]`` for every width up to ``widest``."""
-    W, L = after.shape
-    for x in range(W):
-        for y in range(L):
-            cmax[1, x, y] = after[x, y]
-    for w in range(2, widest + 1):
-        for x in range(W - w + 1):
-            for y in range(L):
-                cmax[w, x, y] = max(cmax[w - 1, x, y], after[x + w - 1, y])
-
-
-def _lowest(after, cmax, w, l, height, table, enough):  # pragma: no cover - jitted
-    """Lowest stable rest height of a ``w x l`` footprint on ``after`` (``height + 1``: nowhere),
-    as :func:`rlpack.heuristics.lookahead.lowest_stable_rest`, except that the search stops
-    at the first stable rest ``<= enough`` (the caller only asks whether an item of height
-    ``height - enough`` or less fits: lower rests would not change its answer)."""
-    W, L = after.shape
-    if w <= 0 or l <= 0 or w > W or l > L:
-        return height + 1
-    best = height + 1
-    for x in range(W - w + 1):
-        for y in range(L - l + 1):
-            top = 0
-            for j in range(y, y + l):
-                if cmax[w, x, j] > top:
-                    top = cmax[w, x, j]
-            if top >= best:
-                continue
-            if top > 0:
-                count = 0
-                for i in range(x, x + w):
-                    for j in range(y, y + l):
-                        if after[i, j] == top:
-                            count += 1
-                c = ((after[x, y] == top) + (after[x + w - 1, y] == top)
-                     + (after[x, y + l - 1] == top) + (after[x + w - 1, y + l - 1] == top))
-                if not table[w * l, count, c]:
-                    continue
-            best = top
-            if best <= enough:
-                return best
-    return best
 
 
 def _stage1(hm, sizes, mask, tie, height, w1, out):  # pragma: no cover - jitted
@@ -236,8 +193,6 @@ PARALLEL_MIN_ROWS = 64  # below this, thread start-up costs more than it saves
 
 if _numba is not None:
     _prange = _numba.prange
-    _column_max = _numba.njit(cache=True, nogil=True)(_column_max)
-    _lowest = _numba.njit(cache=True, nogil=True)(_lowest)
     _stage1 = _numba.njit(cache=True, nogil=True)(_stage1)
     _rank_kernel = _numba.njit(cache=True, nogil=True)(_rank_loop)
     _rank_kernel_parallel = _numba.njit(cache=True, nogil=True, parallel=True)(_rank_loop)

@@ -59,14 +59,58 @@ def _rule_table(rule: SupportRule, max_area: int) -> Tensor:
 
 
 
-def _lowest_loop(hm, footprints, height, table, out):  # pragma: no cover - jitted
-    """Compiled body: per map and footprint, the lowest rest height over stable positions.
+def _column_max(hm, widest, cmax):  # pragma: no cover - jitted
+    """``cmax[w, x, y]``: the max of ``hm[x .. x + w - 1, y]`` for every width up to ``widest``."""
+    W, L = hm.shape
+    for x in range(W):
+        for y in range(L):
+            cmax[1, x, y] = hm[x, y]
+    for w in range(2, widest + 1):
+        for x in range(W - w + 1):
+            for y in range(L):
+                cmax[w, x, y] = max(cmax[w - 1, x, y], hm[x + w - 1, y])
 
-    A window's top is the max over its ``l`` columns of ``column_max[w]`` (each column's
-    max over ``w`` rows, built once per map for every width), so a position costs ``l``
-    reads rather than ``w * l``; a footprint stops at the first floor-level position
-    (rest 0 is always stable and the lowest there is).
+
+def _lowest(hm, cmax, w, l, height, table, enough):  # pragma: no cover - jitted
+    """Lowest stable rest height of a ``w x l`` footprint on one map ``hm`` (``height + 1``:
+    nowhere), the search stopped at the first stable rest ``<= enough`` (0: the lowest;
+    a caller that only asks whether an item of height ``height - enough`` fits passes that).
+
+    A window's top is the max over its ``l`` columns of ``cmax[w]`` (:func:`_column_max`),
+    so a position costs ``l`` reads rather than ``w * l``; positions no lower than the best
+    so far are skipped before their support is counted.
     """
+    W, L = hm.shape
+    if w <= 0 or l <= 0 or w > W or l > L:
+        return height + 1
+    best = height + 1
+    for x in range(W - w + 1):
+        for y in range(L - l + 1):
+            top = 0
+            for j in range(y, y + l):
+                if cmax[w, x, j] > top:
+                    top = cmax[w, x, j]
+            if top >= best:
+                continue
+            if top > 0:
+                count = 0
+                for i in range(x, x + w):
+                    for j in range(y, y + l):
+                        if hm[i, j] == top:
+                            count += 1
+                c = ((hm[x, y] == top) + (hm[x + w - 1, y] == top)
+                     + (hm[x, y + l - 1] == top) + (hm[x + w - 1, y + l - 1] == top))
+                if not table[w * l, count, c]:
+                    continue
+            best = top
+            if best <= enough:
+                return best
+    return best
+
+
+def _lowest_loop(hm, footprints, height, table, out):  # pragma: no cover - jitted
+    """Compiled body: per map and footprint, :func:`_lowest` (the lowest rest over stable
+    positions), the column maxima built once per map for every width."""
     B, W, L = hm.shape
     P = footprints.shape[0]
     widest = 1
@@ -74,53 +118,16 @@ def _lowest_loop(hm, footprints, height, table, out):  # pragma: no cover - jitt
         if footprints[p, 0] > widest:
             widest = footprints[p, 0]
     for b in _prange(B):
-        column_max = _np.empty((widest + 1, W, L), dtype=hm.dtype)
-        for x in range(W):
-            for y in range(L):
-                column_max[1, x, y] = hm[b, x, y]
-        for w in range(2, widest + 1):
-            for x in range(W - w + 1):
-                for y in range(L):
-                    column_max[w, x, y] = max(column_max[w - 1, x, y], hm[b, x + w - 1, y])
+        cmax = _np.empty((widest + 1, W, L), dtype=hm.dtype)
+        _column_max(hm[b], widest, cmax)
         for p in range(P):
-            w = footprints[p, 0]
-            l = footprints[p, 1]
-            best = height + 1
-            for x in range(W - w + 1):
-                if best == 0:
-                    break
-                for y in range(L - l + 1):
-                    top = 0
-                    for j in range(y, y + l):
-                        if column_max[w, x, j] > top:
-                            top = column_max[w, x, j]
-                    if top >= best:
-                        continue
-                    if top > 0:
-                        count = 0
-                        for i in range(x, x + w):
-                            for j in range(y, y + l):
-                                if hm[b, i, j] == top:
-                                    count += 1
-                        c = 0
-                        if hm[b, x, y] == top:
-                            c += 1
-                        if hm[b, x + w - 1, y] == top:
-                            c += 1
-                        if hm[b, x, y + l - 1] == top:
-                            c += 1
-                        if hm[b, x + w - 1, y + l - 1] == top:
-                            c += 1
-                        if not table[w * l, count, c]:
-                            continue
-                    best = top
-                    if best == 0:
-                        break
-            out[b, p] = best
+            out[b, p] = _lowest(hm[b], cmax, footprints[p, 0], footprints[p, 1], height, table, 0)
 
 
 if _numba is not None:
     _prange = _numba.prange
+    _column_max = _numba.njit(cache=True, nogil=True)(_column_max)
+    _lowest = _numba.njit(cache=True, nogil=True)(_lowest)
     _lowest_kernel = _numba.njit(cache=True, nogil=True)(_lowest_loop)
 else:  # pragma: no cover
     _prange = range
