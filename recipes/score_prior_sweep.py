@@ -33,9 +33,10 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling 
 
 from cell_results import CELLS, cell_env, file_digest  # noqa: E402
 
-from rlpack.atomic import write_json  # noqa: E402
-from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
 from rlpack.algorithms.common import network_record  # noqa: E402
+from rlpack.atomic import write_json  # noqa: E402
+from rlpack.cli import optional_path  # noqa: E402
+from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
 from rlpack.models import load_network, save_checkpoint  # noqa: E402
 
 HELD_OUT_SEED = 424242  # recipes/search_sweep.py's
@@ -49,7 +50,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--num", type=int, default=300, help="generated sequences")
     p.add_argument("--seed", type=int, default=HELD_OUT_SEED)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=pathlib.Path, default=OUT, help="results file ('' = none)")
+    p.add_argument("--out", type=optional_path, default=OUT, help="results file ('' = none)")
     p.add_argument("--write", type=pathlib.Path, default=None, metavar="FILE",
                    help="write the blend of the one weight in --priors to FILE, play nothing")
     args = p.parse_args(argv)
@@ -101,7 +102,7 @@ def main(argv: list[str] | None = None) -> None:
             vs_best, vs_net = paired_difference(blend, best), paired_difference(blend, alone)
             print(f"{cell.name} prior {prior:g}: {100 * blend.summary()['mean']['utilization']:.2f}%, "
                   f"- best {_line(vs_best)}, - network {_line(vs_net)}", flush=True)
-            if str(args.out):
+            if args.out is not None:
                 record(args.out, {"cell": cell.name, "score_prior": prior,
                                   "sequences": f"{args.num} generated {cell.data}, seed {args.seed}",
                                   "network": str(cell.network_path), "network_sha256": digest,

@@ -32,6 +32,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling 
 from cell_results import CELLS, cell_env, file_digest, item_model, search_kwargs  # noqa: E402
 
 from rlpack.atomic import write_json  # noqa: E402
+from rlpack.cli import optional_path  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
 
 HELD_OUT_SEED = 424242
@@ -68,7 +69,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--num", type=int, default=60, help="generated sequences")
     p.add_argument("--seed", type=int, default=HELD_OUT_SEED)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=pathlib.Path, default=OUT, help="results file ('' = none)")
+    p.add_argument("--out", type=optional_path, default=OUT, help="results file ('' = none)")
     return p.parse_args(argv)
 
 
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{cell.name} [{text or 'tables'}]: {100 * search.summary()['mean']['utilization']:.1f}%, "
               f"vs network {100 * d['mean']:+.2f} ± {100 * d['stderr']:.2f} "
               f"({d['wins']} / {d['ties']} / {d['losses']}), {minutes:.1f} min", flush=True)
-        if str(args.out):
+        if args.out is not None:
             record(args.out, {"cell": cell.name, "setting": setting, "simulations": args.simulations,
                               "sequences": f"{args.num} generated {cell.data}, seed {args.seed}",
                               "network": str(cell.network_path),

@@ -16,7 +16,7 @@ import pathlib
 
 import torch
 
-__all__ = ["check_device", "check_output_dir"]
+__all__ = ["check_device", "check_output_dir", "optional_path"]
 
 
 def check_device(device: str, flag: str = "--device") -> str:
@@ -53,3 +53,15 @@ def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> pathlib.Pa
             raise FileExistsError(f"{flag} {str(path)!r}: {str(part)!r} is an existing file, not a "
                                   f"folder; give a folder for the outputs")
     return path
+
+
+def optional_path(text: str) -> pathlib.Path | None:
+    """An argparse ``type`` for a results file that may be switched off: ``''`` is None.
+
+    (``pathlib.Path('')`` is ``.``, a folder, so ``--out ''`` needs this to mean "none".)
+
+    Examples:
+        >>> optional_path("docs/x.json"), optional_path("")
+        (PosixPath('docs/x.json'), None)
+    """
+    return pathlib.Path(text) if text else None

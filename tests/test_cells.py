@@ -363,3 +363,21 @@ def test_a_written_blend_is_the_swept_network_and_says_how_it_was_made(capsys, t
     with pytest.raises(SystemExit):
         ns["parse_args"](["--cell", cell.name, "--priors", "4,8", "--write", str(path)])
     assert "--write takes one weight" in capsys.readouterr().err
+
+
+def test_an_empty_out_flag_means_no_results_file(tmp_path, monkeypatch, capsys):
+    """``--out ''`` switches the results file off (``pathlib.Path('')`` would be the folder
+    ``.``); the recipes' sweeps and the ranking benchmark share ``rlpack.cli.optional_path``."""
+    import doctest
+    import runpy
+
+    from rlpack import cli
+
+    assert doctest.testmod(cli).failed == 0
+    ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
+    assert ns["parse_args"](["--cell", "rs_k0_b1", "--out", ""]).out is None
+    monkeypatch.chdir(tmp_path)
+    from rlpack.bench import ranking
+
+    ranking.main(["--quick", "--skip-search", "--out", ""])
+    assert "wrote" not in capsys.readouterr().out and not list(tmp_path.iterdir())

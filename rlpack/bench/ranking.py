@@ -29,6 +29,7 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 from rlpack.atomic import write_json
+from rlpack.cli import optional_path
 from rlpack.envs import PackingEnv
 from rlpack.heuristics.best import BestScore
 
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--simulations", type=int, default=32, help="search part (default 32)")
     parser.add_argument("--skip-search", action="store_true")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    parser.add_argument("--out", type=pathlib.Path, default=OUT, help="results file ('' = none)")
+    parser.add_argument("--out", type=optional_path, default=OUT, help="results file ('' = none)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     batches, steps = ((1, 16), 4) if args.quick else (BATCHES, STEPS)
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
         rows.append(row)
         print(f"search N={row['N']}, {row['simulations']} simulations: fused {row['s_fused']:.2f} s, "
               f"ops {row['s_ops']:.2f} s a decision (x{row['speedup']:.2f})", flush=True)
-    if str(args.out):
+    if args.out is not None:
         write_json(args.out, {"benchmark": "rlpack.bench.ranking", "rows": rows,
                               "threads": torch.get_num_threads(), "load_average": os.getloadavg(),
                               "machine": platform.processor() or platform.machine(),
