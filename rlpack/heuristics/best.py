@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Sequence
 
 import torch
@@ -14,7 +15,7 @@ from rlpack.envs.rules import SupportRule
 from rlpack.heuristics import best_kernel
 from rlpack.heuristics.base import Heuristic
 from rlpack.heuristics.features import PlacementFeatures
-from rlpack.heuristics.lookahead import capacity, capacity_types, lowest_stable_rest, rule_table
+from rlpack.heuristics.lookahead import capacity, lowest_stable_rest
 
 __all__ = ["BestScore"]
 
@@ -121,9 +122,8 @@ class BestScore(Heuristic):
             return best_kernel.ranked_candidates_numba(
                 hm, f.sizes, mask, _tie_break(mask.shape[-1], hm.device), H, f.num_orientations,
                 self.top_k, [wt[k] for k in ("z", "gap", "contact", "volume", "flush")],
-                [wt[k] for k in ("capacity", "wells", "buffer_fit")], rule_table(self.rules, W * L),
-                capacity_types(int(self.size_range[0]), int(self.size_range[1]), self.rotations,
-                       self.capacity_sides))
+                [wt[k] for k in ("capacity", "wells", "buffer_fit")], self.rules, self.size_range,
+                self.capacity_sides)
         score = torch.broadcast_to(self.greedy_score(f), (N, f.sizes.shape[1], W, L)).flatten(1)
         score = score + _tie_break(score.shape[1], score.device)
         score = score.masked_fill(~mask, float("inf"))
@@ -207,9 +207,11 @@ class BestScore(Heuristic):
         return ((fits & other).sum(-1) / count).double()
 
 
+@lru_cache(maxsize=32)
 def _tie_break(actions: int, device: torch.device) -> Tensor:
     """``[A]``: a tiny index term that makes equal stage-1 scores distinct, so the top-k
-    set is deterministic (float32, as first written, then float64)."""
+    set is deterministic (float32, as first written, then float64). Cached: callers add it,
+    never write into it."""
     return (1e-9 * torch.arange(actions, device=device) / actions).double()
 
 

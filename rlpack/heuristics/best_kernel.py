@@ -23,11 +23,15 @@ Examples:
 
 from __future__ import annotations
 
+from functools import lru_cache
+from typing import Sequence
+
 import numpy as np
 import torch
 from torch import Tensor
 
-from rlpack.heuristics.lookahead import _column_max, _lowest
+from rlpack.envs.rules import SupportRule, get_rule
+from rlpack.heuristics.lookahead import _column_max, _lowest, capacity_types, rule_table
 
 try:
     import numba as _numba
@@ -206,11 +210,25 @@ def available() -> bool:
     return _rank_kernel is not None
 
 
+@lru_cache(maxsize=32)
+def _lookahead_arrays(rule: SupportRule, cells: int, height: int, lo: int, hi: int, rotations: int,
+                      sides: int | None) -> tuple[np.ndarray, ...]:
+    """Stage 2's fixed inputs, built once per setting: the rule table, the capacity's
+    footprints, how low each needs looking (``height`` minus its tallest item type: a lower
+    rest changes no answer) and its (footprint, height) pairs and their incidence in types."""
+    footprints, pair_footprint, pair_height, incidence = capacity_types(lo, hi, rotations, sides)
+    tallest = torch.zeros(len(footprints), dtype=torch.long).scatter_reduce(
+        0, pair_footprint.long(), pair_height.long(), "amax")
+    return tuple(t.contiguous().numpy() for t in (
+        rule_table(rule, cells), footprints.long(), int(height) - tallest, pair_footprint.long(),
+        pair_height.long(), incidence.bool()))
+
+
 def ranked_candidates_numba(height_map: Tensor, sizes: Tensor, mask: Tensor, tie: Tensor,
                             height: int, num_orientations: int, top_k: int,
-                            stage1_weights: np.ndarray, stage2_weights: np.ndarray,
-                            table: Tensor, types: tuple[Tensor, Tensor, Tensor, Tensor]
-                            ) -> tuple[Tensor, Tensor]:
+                            stage1_weights: Sequence[float], stage2_weights: Sequence[float],
+                            rule: str | SupportRule, size_range: Sequence[int],
+                            capacity_sides: int | None) -> tuple[Tensor, Tensor]:
     """Stage 1's ``top_k`` candidates and their two-stage scores, compiled (CPU tensors).
 
     Args:
@@ -221,10 +239,12 @@ def ranked_candidates_numba(height_map: Tensor, sizes: Tensor, mask: Tensor, tie
         height: bin height ``H``.
         num_orientations: ``k + 1``.
         top_k: candidates kept for stage 2 (at most ``A``).
-        stage1_weights: float64 ``(z, gap, contact, volume, flush)``.
-        stage2_weights: float64 ``(capacity, wells, buffer_fit)``.
-        table: ``rule_table(rule, W * L)``.
-        types: :func:`rlpack.heuristics.lookahead.capacity_types` of the capacity's item types.
+        stage1_weights: ``(z, gap, contact, volume, flush)``.
+        stage2_weights: ``(capacity, wells, buffer_fit)``.
+        rule: the support rule (name or callable).
+        size_range: ``(lo, hi)`` item sides the capacity counts.
+        capacity_sides: at most this many sides per axis
+            (:func:`rlpack.heuristics.lookahead.capacity_types`).
 
     Returns:
         ``(candidates, value)``, ``[N, K]`` int64 and float64, as
@@ -236,20 +256,17 @@ def ranked_candidates_numba(height_map: Tensor, sizes: Tensor, mask: Tensor, tie
     N, W, L = hm.shape
     A = mask.shape[-1]
     K = min(int(top_k), A)
-    footprints, pair_footprint, pair_height, incidence = types
-    # a footprint's rest only matters down to where its tallest item type fits
-    tallest = torch.zeros(len(footprints), dtype=torch.long).scatter_reduce(
-        0, pair_footprint.long(), pair_height.long(), "amax")
-    enough = int(height) - tallest
+    k1 = int(num_orientations)
+    table, footprints, enough, pair_footprint, pair_height, incidence = _lookahead_arrays(
+        get_rule(rule), W * L, int(height), int(size_range[0]), int(size_range[1]), k1 - 1,
+        capacity_sides)
     widest = min(max(int(footprints[:, 0].max()), int(sizes[..., 0].max()), 1), W)
     candidates = torch.empty((N, K), dtype=torch.long)
     value = torch.empty((N, K), dtype=torch.float64)
     kernel = _rank_kernel_parallel if N >= PARALLEL_MIN_ROWS else _rank_kernel
     kernel(hm.numpy(), sizes.long().contiguous().numpy(), mask.bool().contiguous().numpy(),
-           tie.double().contiguous().numpy(), int(height), int(num_orientations), K,
-           np.ascontiguousarray(stage1_weights, dtype=np.float64),
-           np.ascontiguousarray(stage2_weights, dtype=np.float64), table.contiguous().numpy(),
-           footprints.long().contiguous().numpy(), enough.numpy(), pair_footprint.long().contiguous().numpy(),
-           pair_height.long().contiguous().numpy(), incidence.bool().contiguous().numpy(), widest,
+           tie.double().contiguous().numpy(), int(height), k1, K,
+           np.asarray(stage1_weights, dtype=np.float64), np.asarray(stage2_weights, dtype=np.float64),
+           table, footprints, enough, pair_footprint, pair_height, incidence, widest,
            candidates.numpy(), value.numpy())
     return candidates, value
