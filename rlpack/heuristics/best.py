@@ -120,7 +120,7 @@ class BestScore(Heuristic):
         f = self._features(tensordict)
         if self._compiled(hm):
             return best_kernel.ranked_candidates_numba(
-                hm, f.sizes, mask, _tie_break(mask.shape[-1], hm.device), H, f.num_orientations,
+                hm, f.sizes, mask, _tie_break(mask.shape[-1], hm.device), H, self.rotations,
                 self.top_k, [wt[k] for k in ("z", "gap", "contact", "volume", "flush")],
                 [wt[k] for k in ("capacity", "wells", "buffer_fit")], self.rules, self.size_range,
                 self.capacity_sides)

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from rlpack.envs.core import check_rotations
 from rlpack.envs.rules import SupportRule, get_rule
 from rlpack.heuristics.lookahead import _column_max, _lowest, capacity_types, rule_table
 
@@ -225,7 +226,7 @@ def _lookahead_arrays(rule: SupportRule, cells: int, height: int, lo: int, hi: i
 
 
 def ranked_candidates_numba(height_map: Tensor, sizes: Tensor, mask: Tensor, tie: Tensor,
-                            height: int, num_orientations: int, top_k: int,
+                            height: int, rotations: int, top_k: int,
                             stage1_weights: Sequence[float], stage2_weights: Sequence[float],
                             rule: str | SupportRule, size_range: Sequence[int],
                             capacity_sides: int | None) -> tuple[Tensor, Tensor]:
@@ -237,7 +238,8 @@ def ranked_candidates_numba(height_map: Tensor, sizes: Tensor, mask: Tensor, tie
         mask: ``[N, A]`` bool feasible actions.
         tie: ``[A]`` float64, the tie-break term added to stage 1.
         height: bin height ``H``.
-        num_orientations: ``k + 1``.
+        rotations: ``k``, for both the buffer's orientations and the capacity's item types
+            (as :class:`~rlpack.heuristics.best.BestScore` uses one ``rotations``).
         top_k: candidates kept for stage 2 (at most ``A``).
         stage1_weights: ``(z, gap, contact, volume, flush)``.
         stage2_weights: ``(capacity, wells, buffer_fit)``.
@@ -256,9 +258,9 @@ def ranked_candidates_numba(height_map: Tensor, sizes: Tensor, mask: Tensor, tie
     N, W, L = hm.shape
     A = mask.shape[-1]
     K = min(int(top_k), A)
-    k1 = int(num_orientations)
+    k1 = check_rotations(int(rotations))
     table, footprints, enough, pair_footprint, pair_height, incidence = _lookahead_arrays(
-        get_rule(rule), W * L, int(height), int(size_range[0]), int(size_range[1]), k1 - 1,
+        get_rule(rule), W * L, int(height), int(size_range[0]), int(size_range[1]), int(rotations),
         capacity_sides)
     widest = min(max(int(footprints[:, 0].max()), int(sizes[..., 0].max()), 1), W)
     candidates = torch.empty((N, K), dtype=torch.long)
