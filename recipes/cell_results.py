@@ -90,6 +90,20 @@ HALVING_BY_CELL: dict[str, dict] = {
 #: root selection -> (study key, row label prefix)
 SEARCHES = {"puct": ("search", "Non-oracle MCTS,"),
             "halving": ("search_halving", "Non-oracle MCTS with sequential halving")}
+#: leaf evaluation -> (study key suffix, row label prefix per root selection): the paper's
+#: greedy rollouts, or the cell's value network's estimate of the final utilisation
+#: (``recipes/fit_value.py``, ``VALUE_DIR/CELL.pt``; no rollouts)
+LEAVES = {"rollout": ("", {root: prefix for root, (_, prefix) in SEARCHES.items()}),
+          "utilization": ("_value", {"puct": "Non-oracle MCTS with value leaves,",
+                                     "halving": "Non-oracle MCTS with value leaves and sequential halving"})}
+VALUE_DIR = pathlib.Path("docs/results/networks/values")  # a cell's value file: VALUE_DIR/CELL.pt
+VALUE_LABEL = ("Non-oracle MCTS with value leaves, {sims} sims, the cell's trained network as prior, "
+               "leaves scored by its value network's final utilisation, unseen items drawn from "
+               "{items} (rlpack)")
+VALUE_HALVING_LABEL = ("Non-oracle MCTS with value leaves and sequential halving at the root (m={m}, "
+                       "q_scale {q:g}), {sims} sims, the cell's trained network as prior, leaves "
+                       "scored by its value network's final utilisation, unseen items drawn from "
+                       "{items} (rlpack)")
 #: item model -> the words of its row labels; each (root selection, item model) has its own row
 ITEM_MODELS = {"training": "the data set's training frequencies", "uniform": "uniform types",
                "tails": "the tails of the data set's training sequences"}
@@ -122,15 +136,37 @@ def search_kinds() -> list[tuple[str, str, str]]:
     Examples:
         >>> search_kinds()[0][0], search_kinds()[1][0]
         ('search', 'search_uniform')
+        >>> [kind[:2] for kind in search_kinds() if kind[0] == "search_halving_value"]
+        [('search_halving_value', 'Non-oracle MCTS with value leaves and sequential halving')]
     """
-    return [(search_key(root, items), prefix, f"unseen items drawn from {words} (rlpack)")
-            for root, (_, prefix) in SEARCHES.items() for items, words in ITEM_MODELS.items()]
+    return [(search_key(root, items, leaf), prefixes[root], f"unseen items drawn from {words} (rlpack)")
+            for leaf, (_, prefixes) in LEAVES.items() for root in SEARCHES
+            for items, words in ITEM_MODELS.items()]
 
 
-def search_key(root_selection: str, items: str) -> str:
-    """The study key of a search of ``root_selection`` drawing unseen items from ``items``."""
-    key = SEARCHES[root_selection][0]
+def search_key(root_selection: str, items: str, leaf_eval: str = "rollout") -> str:
+    """The study key of a search of ``root_selection`` and ``leaf_eval`` drawing unseen
+    items from ``items``."""
+    key = SEARCHES[root_selection][0] + LEAVES[leaf_eval][0]
     return key if items == "training" else f"{key}_{items}"
+
+
+def value_file(cell: Cell, network_path: pathlib.Path) -> pathlib.Path:
+    """The cell's value file, checked to be fitted to the play of ``network_path``.
+
+    Raises:
+        FileNotFoundError: there is none.
+        ValueError: it was fitted from another network (the cell's was replaced since).
+    """
+    path = VALUE_DIR / f"{cell.name}.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"{cell.name} has no value file at {str(path)!r}: "
+                                f"python recipes/fit_value.py --cell {cell.name}")
+    fitted = load_checkpoint(path).get("fitted_from_sha256")
+    if fitted != file_digest(network_path):
+        raise ValueError(f"{str(path)!r} was fitted to another network than {str(network_path)!r}; "
+                         f"fit it again: python recipes/fit_value.py --cell {cell.name}")
+    return path
 
 
 def _cell_stats(result) -> dict:
@@ -338,11 +374,13 @@ def search_kwargs(cell: Cell, network_path: pathlib.Path, simulations: int, item
 
 def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                network_path: pathlib.Path | None = None,
-               items: str = "training", root_selection: str = "puct", workers: int = 1) -> dict:
+               items: str = "training", root_selection: str = "puct", workers: int = 1,
+               leaf_eval: str = "rollout") -> dict:
     """Network alone (test + further, paired with ``best`` and, when it continued from
     another network, with that one) and, optionally, under search (``root_selection``:
-    a key of :data:`SEARCHES`; its sequences split across ``workers`` Ray processes,
-    :func:`rlpack.distributed.evaluate_split`, when more than one)."""
+    a key of :data:`SEARCHES`, ``leaf_eval`` one of :data:`LEAVES`; its sequences split
+    across ``workers`` Ray processes, :func:`rlpack.distributed.evaluate_split`, when more
+    than one)."""
     network_path = network_path or cell.network_path
     env = cell_env(cell)
     net = {"checkpoint": str(network_path)}
@@ -374,12 +412,21 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
             test_alone, test_data = alone, data
         print(line, flush=True)
     if simulations:
-        key, setting = search_key(root_selection, items), search_setting(root_selection, cell.name)
-        kwargs = search_kwargs(cell, network_path, simulations, item_model(cell, items), **setting)
+        key = search_key(root_selection, items, leaf_eval)
+        setting = search_setting(root_selection, cell.name)
+        leaves = {}
+        if leaf_eval == "utilization":
+            values = value_file(cell, network_path)
+            leaves = {"leaf_eval": leaf_eval, "value_checkpoint": str(values)}
+        kwargs = search_kwargs(cell, network_path, simulations, item_model(cell, items), **setting,
+                               **leaves)
         search = evaluate_split("mcts", test_data, workers, policy_kwargs=kwargs, **env)
         out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
                     "setting": setting, "result": _cell_stats(search),
                     "search_minus_network": paired_difference(search, test_alone)}
+        if leaves:
+            out[key].update(leaf_eval=leaf_eval, value_network=str(values),
+                            value_sha256=file_digest(values))
         print(f"{cell.name}  search ({root_selection}): {search.summary()['mean']['utilization']:.4f} "
               f"paired vs network {out[key]['search_minus_network']['mean'] * 100:+.2f}", flush=True)
     return out
@@ -467,6 +514,11 @@ def search_label(search: dict) -> str:
     """A search row's name: PUCT (the paper's) or halving at the root, with its settings."""
     items = ITEM_MODELS[search.get("item_model", "uniform")]
     setting = search.get("setting") or {}
+    if search.get("leaf_eval") == "utilization":
+        if setting.get("root_selection") == "halving":
+            return VALUE_HALVING_LABEL.format(m=setting["considered_actions"], q=setting["q_scale"],
+                                              sims=search["simulations"], items=items)
+        return VALUE_LABEL.format(sims=search["simulations"], items=items)
     if setting.get("root_selection") == "halving":
         return HALVING_LABEL.format(m=setting["considered_actions"], q=setting["q_scale"],
                                     sims=search["simulations"], items=items)
@@ -484,6 +536,9 @@ def main(argv: list[str] | None = None) -> None:
                         "tails of its training sequences, or uniform")
     p.add_argument("--root-selection", choices=list(SEARCHES), default="puct",
                    help="the search's root: PUCT (the paper's) or sequential halving (search_setting)")
+    p.add_argument("--leaf-eval", choices=list(LEAVES), default="rollout",
+                   help="the search's leaves: greedy rollouts (the paper's) or the cell's value "
+                        "network (VALUE_DIR/CELL.pt, recipes/fit_value.py)")
     p.add_argument("--network", type=pathlib.Path, default=None,
                    help="score this network file in the cell's place (one --cells only)")
     p.add_argument("--threads", type=int, default=1)
@@ -502,7 +557,8 @@ def main(argv: list[str] | None = None) -> None:
     command = "python recipes/cell_results.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     for name in args.cells:
         record(score_cell(CELLS[name], args.simulations, args.runs, args.network,
-                          args.item_model, args.root_selection, args.workers), command)
+                          args.item_model, args.root_selection, args.workers, args.leaf_eval),
+               command)
     print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
 
 

@@ -106,6 +106,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     mcts.add_argument("--item-tails", action="store_true",
                       help="continue the --item-data sequences from the volume seen, instead of "
                            "drawing items i.i.d. by their frequencies")
+    mcts.add_argument("--value-checkpoint", default=None, metavar="PATH",
+                      help="score new leaves by this value file's estimate of the final "
+                           "utilisation (recipes/fit_value.py; leaf_eval='utilization'), no rollouts")
     look = p.add_argument_group("looking at packings")
     look.add_argument("--physics", action="store_true",
                       help="MuJoCo check of every packing (needs the physics extra)")
@@ -133,10 +136,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--item-tails continues the training sequences of --item-data FILE: name the file")
     planner = {"simulations": args.simulations, "rollout_policy": args.rollout_policy,
                "item_data": args.item_data, "oracle": True if args.oracle else None,
-               "item_tails": True if args.item_tails else None}
+               "item_tails": True if args.item_tails else None,
+               "value_checkpoint": args.value_checkpoint,
+               "leaf_eval": "utilization" if args.value_checkpoint else None}
     planner = {k: v for k, v in planner.items() if v is not None}
     if planner and args.policy != "mcts":
-        p.error(f"{', '.join('--' + k.replace('_', '-') for k in planner)} only apply to --policy mcts")
+        flags = ('--' + k.replace('_', '-') for k in planner if k != "leaf_eval")
+        p.error(f"{', '.join(flags)} only apply to --policy mcts")
     args.policy_kwargs.update(planner)
     if args.against_checkpoint is not None and args.against is None:
         p.error("--against-checkpoint needs --against POLICY")

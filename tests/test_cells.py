@@ -269,6 +269,36 @@ def test_a_cells_own_halving_setting_overrides_the_tables_and_names_its_row():
         search_setting("gumbel", "rs_k0_b1")
 
 
+def test_value_leaf_rows_have_their_own_kind_and_a_value_file_of_the_cells_network(tmp_path):
+    """A value-leaf search is a row kind of its own (a rollout row's prefix and suffix do not
+    match it, so neither drops the other), named as such; its value file must have been
+    fitted to the network scored."""
+    from rlpack.models import EnvShape, PackingNet, save_checkpoint
+
+    recipe = _cell_results()
+    kinds = {key: (prefix, suffix) for key, prefix, suffix in recipe["search_kinds"]()}
+    assert {"search", "search_value", "search_halving_value", "search_value_tails"} <= set(kinds)
+    rollout_prefix, suffix = kinds["search"]
+    assert not kinds["search_value"][0].startswith(rollout_prefix)
+    assert not kinds["search_halving_value"][0].startswith(kinds["search_halving"][0])
+    label = recipe["search_label"]({"simulations": 100, "item_model": "training", "setting": {},
+                                    "leaf_eval": "utilization"})
+    assert label.startswith(kinds["search_value"][0]) and label.endswith(suffix)
+    cell = recipe["CELLS"]["rs_k0_b1"]
+    net = save_checkpoint(tmp_path / "net.pt", PackingNet(EnvShape((10, 10, 10)), "tiny"))
+    value_file = recipe["value_file"]
+    value_file.__globals__["VALUE_DIR"] = tmp_path
+    with pytest.raises(FileNotFoundError, match="fit_value.py --cell rs_k0_b1"):
+        value_file(cell, net)
+    save_checkpoint(tmp_path / "rs_k0_b1.pt", PackingNet(EnvShape((10, 10, 10)), "tiny"),
+                    value_target="final_utilization", fitted_from_sha256="another network")
+    with pytest.raises(ValueError, match="fitted to another network"):
+        value_file(cell, net)
+    save_checkpoint(tmp_path / "rs_k0_b1.pt", PackingNet(EnvShape((10, 10, 10)), "tiny"),
+                    value_target="final_utilization", fitted_from_sha256=recipe["file_digest"](net))
+    assert value_file(cell, net) == tmp_path / "rs_k0_b1.pt"
+
+
 def test_adopting_a_candidate_keeps_the_replaced_network_and_repoints_its_start(tmp_path):
     import runpy
 

@@ -337,6 +337,25 @@ def test_recipe_item_tails_needs_a_training_file_before_any_work(tmp_path, capsy
     assert not (tmp_path / "out").exists()
 
 
+def test_recipe_value_leaves_read_a_value_file_and_only_for_the_planner(tmp_path, capsys):
+    from rlpack.models import EnvShape, PackingNet, save_checkpoint
+
+    net = _tiny_net(tmp_path / "net.pt")
+    main = recipe("evaluate.py")["main"]
+    with pytest.raises(SystemExit):
+        main(["--policy", "network", "--checkpoint", str(net), "--value-checkpoint", str(net),
+              *_quick(tmp_path)])
+    assert "--value-checkpoint only apply to --policy mcts" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="not a value file"):
+        main(["--policy", "mcts", "--simulations", "2", "--checkpoint", str(net), "--rollout-policy",
+              "prior", "--value-checkpoint", str(net), *_quick(tmp_path)])
+    value = save_checkpoint(tmp_path / "value.pt", PackingNet(EnvShape((10, 10, 10)), "tiny"),
+                            value_target="final_utilization")
+    main(["--policy", "mcts", "--simulations", "2", "--checkpoint", str(net), "--rollout-policy", "prior",
+          "--value-checkpoint", str(value), *_quick(tmp_path)])
+    assert (tmp_path / "out").is_dir()
+
+
 def test_recipe_checks_the_against_policy_before_any_work(tmp_path):
     main = recipe("evaluate.py")["main"]
     with pytest.raises(SystemExit):  # no checkpoint at all for --against network

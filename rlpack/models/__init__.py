@@ -10,8 +10,8 @@ Examples:
     torch.Size([2])
 """
 
-from .checkpoint import (CheckpointError, load_checkpoint, load_network, network_from_payload,
-                         network_payload, save_checkpoint)
+from .checkpoint import (VALUE_TARGET, CheckpointError, load_checkpoint, load_network,
+                         load_value_network, network_from_payload, network_payload, save_checkpoint)
 from .cnn import (PRESETS, EnvShape, NetConfig, NoValueError, PackingNet, ValueHeadBoundError, conv_trunk,
                   from_env, parameter_count)
 from .features import num_channels, observation_planes
@@ -28,12 +28,14 @@ __all__ = [
     "PRESETS",
     "PRECISIONS",
     "PackingNet",
+    "VALUE_TARGET",
     "ValueHeadBoundError",
     "bf16_is_fast",
     "conv_trunk",
     "from_env",
     "load_checkpoint",
     "load_network",
+    "load_value_network",
     "make_actor_critic",
     "make_policy_value",
     "masked_distribution",

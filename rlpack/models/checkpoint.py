@@ -42,6 +42,11 @@ FORMAT = "rlpack.checkpoint"
 VERSION = 1
 
 
+#: what a value file's network estimates (its ``value_target`` entry; written by
+#: ``recipes/fit_value.py``, :mod:`rlpack.algorithms.value_fit`)
+VALUE_TARGET = "final_utilization"
+
+
 class CheckpointError(ValueError):
     """A checkpoint file exists but is corrupt, truncated or not an rlpack checkpoint."""
 
@@ -234,3 +239,18 @@ def load_network(path: str | os.PathLike, device: str | torch.device = "cpu",
     if bin_size is not None and tuple(int(s) for s in bin_size) != net.shape.bin_size:
         net = net.at_bin_size(bin_size)
     return net.set_precision(None)
+
+
+def load_value_network(path: str | os.PathLike, device: str | torch.device = "cpu",
+                       bin_size: Sequence[int] | None = None) -> PackingNet:
+    """The network of a value file: one whose value estimates :data:`VALUE_TARGET` (the
+    utilisation the episode ends at), as :func:`load_network` loads it.
+
+    Raises:
+        ValueError: the file has no ``value_target`` of :data:`VALUE_TARGET`.
+    """
+    target = load_checkpoint(path).get("value_target")
+    if target != VALUE_TARGET:
+        raise ValueError(f"{str(path)!r} is not a value file of {VALUE_TARGET!r} (its value_target "
+                         f"is {target!r}); write one with recipes/fit_value.py")
+    return load_network(path, device, bin_size=bin_size)

@@ -30,7 +30,8 @@ __all__ = ["ItemModel", "MCTS", "SequenceTails", "Tree", "empty_tree", "make_mct
 def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-fit",
               oracle: bool = False, checkpoint: str | os.PathLike | None = None, seed: int = 0,
               leaf_eval: str = "rollout", item_data: str | os.PathLike | None = None,
-              item_tails: bool = False, **kwargs) -> MCTS:
+              item_tails: bool = False, value_checkpoint: str | os.PathLike | None = None,
+              **kwargs) -> MCTS:
     """Build an :class:`MCTS` planner for ``env``, optionally with a trained network.
 
     Args:
@@ -43,15 +44,21 @@ def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-f
             is the prior (and the baseline, greedily, for ``"prior"`` rollouts) and its
             value head serves ``leaf_eval="value"``.
         seed: the planner's random seed.
-        leaf_eval: ``"rollout"`` or ``"value"`` (needs a checkpoint).
+        leaf_eval: ``"rollout"``, ``"value"`` (the checkpoint's value head) or
+            ``"utilization"`` (needs ``value_checkpoint``; see :class:`MCTS`).
         item_data: a *training* sequence file whose item frequencies become the hidden
             item model (default: uniform over the env's size range).
         item_tails: continue ``item_data``'s sequences from the volume seen
             (:class:`SequenceTails`) instead of drawing i.i.d. by their frequencies.
+        value_checkpoint: a value file (``recipes/fit_value.py``; :func:`rlpack.models.load_value_network`):
+            its value network, trained on the final utilisation, scores the leaves of
+            ``leaf_eval="utilization"``; the prior and rollouts stay ``checkpoint``'s.
         **kwargs: other :class:`MCTS` arguments (``c_puct``, ``dirichlet_alpha``, ...).
 
     Raises:
-        ValueError: a network-only setting without a checkpoint.
+        ValueError: a network-only setting without a checkpoint, ``leaf_eval="utilization"``
+            without a ``value_checkpoint`` of that target, or a ``value_checkpoint`` with
+            another leaf evaluation.
 
     Examples:
         >>> from rlpack.envs import PackingEnv
@@ -68,6 +75,14 @@ def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-f
         if prior_net is None:
             raise ValueError("rollouts from the network ('prior') need a checkpoint")
         rollout_policy = "prior"
+    if (leaf_eval == "utilization") != (value_checkpoint is not None):
+        raise ValueError(f"leaf_eval='utilization' and value_checkpoint go together, got "
+                         f"leaf_eval={leaf_eval!r}, value_checkpoint={value_checkpoint!r}")
+    if value_checkpoint is not None:
+        from rlpack.models import load_value_network, make_policy_value
+
+        value_net = make_policy_value(load_value_network(value_checkpoint,
+                                                         bin_size=tuple(env.bin_size)))[1]
     if leaf_eval == "value" and value_net is None:
         raise ValueError("leaf_eval='value' needs a checkpoint with a value network")
     if item_tails and item_data is None:
@@ -79,5 +94,5 @@ def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-f
         model = SequenceTails if item_tails else ItemModel.empirical
         kwargs["item_model"] = model(seqs, name=os.path.basename(os.fspath(item_data)))
     return MCTS(env, simulations=simulations, rollout_policy=rollout_policy, prior_net=prior_net,
-                value_net=value_net if leaf_eval == "value" else None, leaf_eval=leaf_eval,
+                value_net=value_net if leaf_eval != "rollout" else None, leaf_eval=leaf_eval,
                 oracle=oracle, seed=seed, **kwargs)

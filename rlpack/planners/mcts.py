@@ -77,6 +77,7 @@ from .tree import (Tree, backward, empty_tree, expand, reset_tree, root_action, 
 
 OBSERVATION_KEYS = ("height_map", "buffer", "action_mask", "packed_items", "packed_volume", "cursor")
 HIDDEN_KEYS = ("sequence", "buffer_index", "sequence_id")
+LEAF_EVALS = ("rollout", "value", "utilization")
 
 
 class MCTS(TensorDictModuleBase):
@@ -97,9 +98,14 @@ class MCTS(TensorDictModuleBase):
             exactly 0 at its first visits, as do unvisited actions, so PUCT visits an
             alternative ``a`` only once the top action's count passes ``p(top) / p(a)``;
             ``T > 1`` flattens the prior and lets more alternatives be tried.
-        value_net: module writing ``state_value`` (a score in [-1, 1]); used when
-            ``leaf_eval="value"`` (the paper's ablation).
-        leaf_eval: ``"rollout"`` or ``"value"``.
+        value_net: module writing ``state_value``; read when ``leaf_eval`` is not ``"rollout"``.
+        leaf_eval: how a new leaf is scored: ``"rollout"`` (the paper's: play
+            ``rollout_policy`` to the end), ``"value"`` (the paper's ablation: ``value_net``
+            gives the score against the baseline directly, as the search loop's ``z``
+            trains it), or ``"utilization"`` (``value_net`` estimates the utilisation the
+            episode ends at, :mod:`rlpack.algorithms.value_fit`; a leaf scores that
+            estimate minus the root's, and the baseline is the root's estimate: no
+            rollouts at all).
         oracle: let simulations see the true rest of the sequence.
         item_model: the distribution of hidden items (non-oracle); default uniform
             over the item types of ``size_range``.
@@ -166,10 +172,10 @@ class MCTS(TensorDictModuleBase):
         super().__init__()
         if int(simulations) < 1:
             raise ValueError(f"simulations must be >= 1, got {simulations!r}")
-        if leaf_eval not in ("rollout", "value"):
-            raise ValueError(f"leaf_eval must be 'rollout' or 'value', got {leaf_eval!r}")
-        if leaf_eval == "value" and value_net is None:
-            raise ValueError("leaf_eval='value' needs a value_net")
+        if leaf_eval not in LEAF_EVALS:
+            raise ValueError(f"leaf_eval must be one of {LEAF_EVALS}, got {leaf_eval!r}")
+        if leaf_eval != "rollout" and value_net is None:
+            raise ValueError(f"leaf_eval={leaf_eval!r} needs a value_net")
         if not float(prior_temperature) > 0:
             raise ValueError(f"prior_temperature must be > 0, got {prior_temperature!r}")
         if float(prior_temperature) != 1.0 and prior_net is None:
@@ -322,7 +328,7 @@ class MCTS(TensorDictModuleBase):
         else:
             base_volume, base_first = self._baseline_torch(root, visible, hidden_from, draws)
         V = float(np.prod(self.bin_size))
-        paired = self.paired_baseline and not self.oracle
+        paired = self.paired_baseline and not self.oracle and self.leaf_eval != "utilization"
         if "episode_baseline" in td.keys():
             greedy = base_volume
             base_volume = td.get("episode_baseline").reshape(R).double().to(self.device) * (V / 10.0)
@@ -429,6 +435,9 @@ class MCTS(TensorDictModuleBase):
     def _baseline_torch(self, root, visible, hidden_from, draws) -> tuple[Tensor, Tensor]:
         td = self._stream_td(root, visible, hidden_from, draws, 0)
         first = self.baseline_policy(td.clone(False)).get("action").clone()
+        if self.leaf_eval == "utilization":  # the root's own estimate: no rollout
+            V = float(np.prod(self.bin_size))
+            return value_scores(self.value_net, td, self.value_key, self.network_dtype) * V, first
         volume = rollout(self.model, td, self.baseline_policy)
         return volume.double(), first
 
@@ -498,6 +507,9 @@ class MCTS(TensorDictModuleBase):
         V = float(np.prod(self.bin_size))
         if self.leaf_eval == "value":
             return value_scores(self.value_net, leaves, self.value_key, self.network_dtype)
+        if self.leaf_eval == "utilization":
+            estimate = value_scores(self.value_net, leaves, self.value_key, self.network_dtype)
+            return estimate - base_volume / V
         k = self.rollouts_per_leaf
         copies = leaves if k == 1 else leaves[
             torch.arange(leaves.shape[0], device=leaves.device).repeat_interleave(k)]

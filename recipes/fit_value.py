@@ -1,0 +1,127 @@
+"""Fit a cell's value network for the search's leaves: the utilisation its network's episodes end at.
+
+The cell's committed network plays greedily on generated sequences of its data set
+(never Zhao's files; a seed no table or adoption rule spends); every decision's state is
+labelled with the utilisation that episode ended at, and the network's value trunk and
+head are regressed on those labels (``rlpack.algorithms.value_fit``). The policy is
+untouched. The file is the search's ``value_checkpoint`` (``leaf_eval="utilization"``)::
+
+    python recipes/fit_value.py --cell cut1_k0_b1
+    python recipes/search_sweep.py --cell cut1_k0_b1 --set "" \\
+        --set leaf_eval=utilization,value_checkpoint=docs/results/networks/values/cut1_k0_b1.pt
+    python recipes/cell_results.py --cells cut1_k0_b1 --simulations 100 --leaf-eval utilization
+
+It prints the held-out error before and after (and the share of the outcome's variance
+explained) and writes ``--out`` (default ``docs/results/networks/values/CELL.pt``) with
+``value_target``, the network it was fitted from (and its digest), the fit's figures and
+this command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import shlex
+import sys
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
+
+from cell_results import CELLS, VALUE_DIR, cell_env, file_digest  # noqa: E402
+
+import torch  # noqa: E402
+
+from rlpack.algorithms.value_fit import fit_value, policy_episodes, value_error  # noqa: E402
+from rlpack.data import make_sequences, pad_sequences  # noqa: E402
+from rlpack.envs import PackingEnv  # noqa: E402
+from rlpack.evaluation import set_threads  # noqa: E402
+from rlpack.models import (VALUE_TARGET, NetworkPolicy, PackingNet, load_network, observation_keys,
+                           save_checkpoint)  # noqa: E402
+from rlpack.models.precision import resolve_precision  # noqa: E402
+
+# ---------------------------------------------------------------- config
+SEED = 7000003  # generated sequences of the fit: not training's (0 and up), held-out's, nor a rule's
+EPISODES = 3000  # training episodes (x ~50-100 decisions)
+VALID = 300  # held-out episodes, the next sequences of the same seed
+EPOCHS = 4
+BATCH = 256
+LR = 1e-3
+LR_DECAY = 0.5  # per epoch
+CHUNK = 500  # episodes played in one batched env
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cell", required=True, choices=list(CELLS))
+    p.add_argument("--network", type=pathlib.Path, default=None,
+                   help="the network that plays and whose value is fitted (default: the cell's)")
+    p.add_argument("--episodes", type=int, default=EPISODES)
+    p.add_argument("--valid", type=int, default=VALID)
+    p.add_argument("--epochs", type=int, default=EPOCHS)
+    p.add_argument("--seed", type=int, default=SEED)
+    p.add_argument("--out", type=pathlib.Path, default=None, help="default: values/CELL.pt")
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    if args.episodes < 1 or args.valid < 1 or args.epochs < 1:
+        p.error("--episodes, --valid and --epochs must be >= 1")
+    return args
+
+
+def with_value_trunk(net: PackingNet) -> PackingNet:
+    """``net`` itself, or, when it was saved policy only, the same policy with a fresh
+    value trunk and head (the two-trunk network of its config)."""
+    if net.value_missing != "policy-only":
+        return net
+    full = PackingNet(net.shape, net.config)
+    missing, unexpected = full.load_state_dict(net.state_dict(), strict=False)
+    assert not unexpected and all(k.startswith("value_") for k in missing), (missing, unexpected)
+    return full
+
+
+def episodes(cell, policy, keys: list[str], first: int, num: int, seed: int):
+    """``policy_episodes`` on generated sequences ``first .. first + num - 1``, in chunks."""
+    parts = []
+    for start in range(first, first + num, CHUNK):
+        seqs = make_sequences(cell.data, min(CHUNK, first + num - start), first=start, seed=seed)
+        env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **cell_env(cell))
+        parts.append(policy_episodes(env, policy, keys))
+    return torch.cat(parts)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    set_threads(args.threads)
+    cell = CELLS[args.cell]
+    source = args.network or cell.network_path
+    out = args.out or VALUE_DIR / f"{cell.name}.pt"
+    net = with_value_trunk(load_network(source))
+    net.set_precision(resolve_precision("auto"))
+    keys = observation_keys(net)
+    policy = NetworkPolicy(net)
+    t0 = time.perf_counter()
+    train = episodes(cell, policy, keys, 0, args.episodes, args.seed)
+    valid = episodes(cell, policy, keys, args.episodes, args.valid, args.seed)
+    play_s = time.perf_counter() - t0
+    before = value_error(net, valid)
+    print(f"{cell.name}: {train.shape[0]} decisions of {args.episodes} episodes "
+          f"(mean final utilisation {float(train['final_utilization'].mean()):.4f}), played in "
+          f"{play_s:.0f} s; held-out mse before {before['mse']:.5f} (variance {before['variance']:.5f})",
+          flush=True)
+    gen = torch.Generator().manual_seed(args.seed)
+    stats = fit_value(net, train, epochs=args.epochs, batch_size=BATCH, lr=LR, generator=gen,
+                      lr_decay=LR_DECAY)
+    after = value_error(net, valid)
+    print(f"{cell.name}: fit {stats['value/time_s']:.0f} s, train mse {stats['value/loss']:.5f}; "
+          f"held-out mse {after['mse']:.5f}, explained {after['explained']:.3f}", flush=True)
+    fit = {**stats, "play_s": play_s, "episodes": args.episodes, "valid_episodes": args.valid,
+           "epochs": args.epochs, "batch_size": BATCH, "lr": LR, "lr_decay": LR_DECAY,
+           "seed": args.seed, "held_out_before": before, "held_out": after}
+    save_checkpoint(out, net.set_precision(None), value_target=VALUE_TARGET, cell=cell.name,
+                    fitted_from=str(source), fitted_from_sha256=file_digest(source), fit=fit,
+                    command=shlex.join(["python", "recipes/fit_value.py", *(argv or sys.argv[1:])]))
+    print(f"wrote {out}", flush=True)
+    return fit
+
+
+if __name__ == "__main__":
+    main()

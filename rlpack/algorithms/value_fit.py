@@ -1,0 +1,153 @@
+"""A value network for the search's leaves: the utilisation a policy's episode ends at.
+
+The rollout leaves of the seed paper score a state by one greedy rollout on one draw
+of the unseen items; the paper's value ablation reads a head trained on the search
+loop's ``z`` (an episode's return against its baseline), which is not a property of the
+state. Here the value network estimates, for a state, the utilisation the policy's
+episode ends at from there, averaged over the futures the generator produces
+(AlphaGo's value network, Silver et al. 2016, fitted to a fixed policy's outcomes):
+
+* :func:`policy_episodes` plays a policy (a cell's greedy network) on a batch of
+  sequences and keeps every decision's observation with the utilisation its episode
+  ended at (``final_utilization``);
+* :func:`fit_value` regresses the network's value head and its own trunk on them (mean
+  squared error, Adam); the policy's weights do not move;
+* :func:`value_error` is the mean squared error on other episodes (held out);
+* ``recipes/fit_value.py`` writes the network with ``value_target`` =
+  :data:`~rlpack.models.VALUE_TARGET`; :func:`rlpack.models.load_value_network` reads it
+  back and ``make_mcts(value_checkpoint=...)`` scores the search's leaves with it
+  (``leaf_eval="utilization"``).
+
+Examples:
+    >>> import torch
+    >>> from rlpack.envs import PackingEnv
+    >>> from rlpack.models import from_env, NetworkPolicy, observation_keys
+    >>> env = PackingEnv(batch_size=6, bin_size=(4, 4, 4), size_range=(1, 2), seed=0)
+    >>> net = from_env(env, "tiny")
+    >>> data = policy_episodes(env, NetworkPolicy(net), observation_keys(net))
+    >>> bool(((data["final_utilization"] > 0) & (data["final_utilization"] <= 1)).all())
+    True
+    >>> fit_value(net, data, epochs=1, batch_size=16)["value/samples"] == data.shape[0]
+    True
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import step_mdp
+
+from rlpack.envs import PackingEnv
+from rlpack.models import VALUE_TARGET, PackingNet, observation_keys
+
+__all__ = ["VALUE_TARGET", "fit_value", "policy_episodes", "value_error"]
+
+
+def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequence[str]) -> TensorDictBase:
+    """Play ``policy`` once on every row of ``env`` (no resets) and return each decision's
+    ``keys`` with the utilisation its episode ended at.
+
+    Args:
+        env: a batched env (each row one episode: its sequences or its generator's).
+        policy: a module writing ``action``.
+        keys: the observation keys to keep (:func:`~rlpack.models.observation_keys`).
+
+    Returns:
+        A flat TensorDict ``[T]`` of ``keys``, ``final_utilization`` (float32) and
+        ``episode`` (the row, int64), in step order.
+    """
+    volume = math.prod(env.bin_size)
+    parts, rows = [], []
+    with torch.no_grad():
+        td = env.reset()
+        done = td.get("done").reshape(-1)
+        while not bool(done.all()):
+            live = (~done).nonzero().squeeze(-1)
+            parts.append(td.select(*keys)[live].clone())
+            rows.append(live)
+            td = step_mdp(env.step(policy(td)))
+            done = td.get("done").reshape(-1)
+    final = td.get("packed_volume").reshape(-1).float() / volume
+    data = torch.cat(parts)
+    episode = torch.cat(rows)
+    data.set("episode", episode)
+    data.set("final_utilization", final[episode])
+    return data
+
+
+def _value_batches(net: PackingNet, data: TensorDictBase, batch_size: int, order: torch.Tensor):
+    keys = observation_keys(net)
+    for start in range(0, data.shape[0], batch_size):
+        batch = data[order[start:start + batch_size]]
+        yield net.state_value(*(batch.get(k) for k in keys)).reshape(-1).float(), \
+            batch.get("final_utilization").reshape(-1).float()
+
+
+def fit_value(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: int = 256,
+              lr: float = 1e-3, generator: torch.Generator | None = None,
+              lr_decay: float = 1.0) -> dict[str, float]:
+    """Minimise the squared error of ``net``'s value to ``data["final_utilization"]``.
+
+    Args:
+        net: a network with its own value trunk (the paper's two networks); its value
+            trunk and head are trained in place, its policy is untouched.
+        data: :func:`policy_episodes` output.
+        epochs: passes over ``data``.
+        batch_size: minibatch size.
+        lr: Adam's learning rate.
+        generator: shuffling RNG (default: torch's global one).
+        lr_decay: the learning rate's factor after each epoch (1 = constant).
+
+    Returns:
+        ``value/loss`` (the last epoch's mean squared error), ``value/samples``,
+        ``value/updates`` and ``value/time_s``.
+
+    Raises:
+        ValueError: the network shares its trunk with the policy (fitting the value
+            would move the policy), has no value head, or a setting is out of range.
+    """
+    if epochs < 1 or batch_size < 1:
+        raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
+    if not 0 < lr_decay <= 1:
+        raise ValueError(f"lr_decay must be in (0, 1], got {lr_decay}")
+    if net.config.shared_trunk or net.value_head is None:
+        raise ValueError("fit_value trains a value trunk of its own: this network "
+                         + ("shares its trunk with the policy" if net.config.shared_trunk
+                            else "has no value head"))
+    device = net.value_head.weight.device
+    data = data.to(device)
+    optimizer = torch.optim.Adam(net.value_parameters(), lr=lr)
+    schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, lr_decay)
+    t0, n, updates = time.perf_counter(), data.shape[0], 0
+    net.train()
+    for _ in range(epochs):
+        order = torch.randperm(n, generator=generator).to(device)
+        loss_sum = torch.zeros((), device=device)
+        for value, target in _value_batches(net, data, batch_size, order):
+            loss = torch.nn.functional.mse_loss(value, target)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            updates += 1
+            loss_sum = loss_sum + loss.detach() * len(target)
+        schedule.step()
+    net.eval()
+    return {"value/loss": float(loss_sum) / n, "value/samples": float(n),
+            "value/updates": float(updates), "value/time_s": time.perf_counter() - t0}
+
+
+def value_error(net: PackingNet, data: TensorDictBase, batch_size: int = 1024) -> dict[str, float]:
+    """``net``'s value against ``data["final_utilization"]``: mean squared error, and the
+    same for a constant (the mean target), so ``1 - mse / variance`` is the share of the
+    outcome's variance the network explains."""
+    order = torch.arange(data.shape[0])
+    with torch.no_grad():
+        pairs = list(_value_batches(net, data, batch_size, order))
+    value, target = torch.cat([p[0] for p in pairs]), torch.cat([p[1] for p in pairs])
+    mse, variance = float(((value - target) ** 2).mean()), float(target.var(unbiased=False))
+    return {"mse": mse, "variance": variance, "explained": 1.0 - mse / max(variance, 1e-12)}

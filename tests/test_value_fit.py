@@ -1,0 +1,146 @@
+"""Value networks for the search's leaves: episode labels, the fit, the utilisation leaves."""
+
+from __future__ import annotations
+
+import pathlib
+import runpy
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModuleBase
+
+from rlpack.algorithms.value_fit import fit_value, policy_episodes, value_error
+from rlpack.data import make_sequences, pad_sequences
+from rlpack.envs import PackingEnv
+from rlpack.evaluation import Dataset, evaluate
+from rlpack.models import (VALUE_TARGET, NetConfig, from_env, load_value_network, make_policy_value,
+                           observation_keys, save_checkpoint)
+from rlpack.planners import MCTS, make_mcts
+from rlpack.policies import make_policy
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+TINY = dict(bin_size=(4, 4, 4), buffer_size=1, rotations=0, rules="paper")
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def _sequences(num: int = 6) -> list[torch.Tensor]:
+    return make_sequences("rs", num, seed=3, bin_size=(4, 4, 4), size_range=(1, 2), length=30)
+
+
+def test_episode_labels_are_the_utilisation_each_episode_ends_at():
+    """Every decision of an episode carries that episode's final utilisation (as the
+    evaluation measures it), and an episode has one decision per packed item."""
+    seqs = _sequences()
+    env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **TINY)
+    data = policy_episodes(env, make_policy("first-fit", env), ["height_map", "buffer"])
+    result = evaluate("first-fit", Dataset("rs", list(range(len(seqs))), seqs, "rs"), **TINY)
+    counts = torch.bincount(data["episode"], minlength=len(seqs))
+    assert counts.tolist() == result.packed_items.tolist()
+    for row in range(len(seqs)):
+        labels = data["final_utilization"][data["episode"] == row]
+        assert torch.allclose(labels, torch.full_like(labels, float(result.utilization[row])))
+    first = data["episode"] == 0  # the states are the episode's, in order: heights only grow
+    assert (data["height_map"][first].sum((-2, -1)).diff() >= 0).all()
+
+
+def test_fit_moves_the_value_only_and_lowers_its_error():
+    seqs = _sequences(8)
+    env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **TINY)
+    net = from_env(env, "tiny")
+    data = policy_episodes(env, make_policy("first-fit", env), observation_keys(net))
+    policy_before = {k: v.clone() for k, v in net.state_dict().items() if k.startswith("policy_")}
+    before = value_error(net, data)["mse"]
+    stats = fit_value(net, data, epochs=30, batch_size=32, lr=3e-3, generator=torch.Generator().manual_seed(0))
+    assert stats["value/samples"] == data.shape[0] and stats["value/updates"] > 0
+    assert value_error(net, data)["mse"] < before / 4
+    assert all(torch.equal(v, net.state_dict()[k]) for k, v in policy_before.items())
+
+
+def test_fit_refuses_a_shared_trunk_and_bad_settings():
+    env = PackingEnv(batch_size=1, **TINY)
+    shared = from_env(env, NetConfig.preset("tiny", shared_trunk=True))
+    data = policy_episodes(env, make_policy("first-fit", env), observation_keys(shared))
+    with pytest.raises(ValueError, match="shares its trunk"):
+        fit_value(shared, data, epochs=1)
+    with pytest.raises(ValueError, match="epochs"):
+        fit_value(from_env(env, "tiny"), data, epochs=0)
+
+
+class _Filled(TensorDictModuleBase):
+    """A stand-in value: the share of the bin under the height map (what is filled so far)."""
+
+    in_keys = ["height_map"]
+    out_keys = ["state_value"]
+
+    def forward(self, td):
+        hm = td.get("height_map")
+        return td.set("state_value", hm.sum((-2, -1)).float().unsqueeze(-1) / 64.0)
+
+
+class _Counting(TensorDictModuleBase):
+    def __init__(self, module):
+        super().__init__()
+        self.module, self.in_keys, self.out_keys, self.calls = module, module.in_keys, module.out_keys, 0
+
+    def forward(self, td):
+        self.calls += 1
+        return self.module(td)
+
+
+def test_utilization_leaves_score_the_estimate_against_the_roots_without_rollouts():
+    env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), buffer_size=2, generator="rs",
+                     size_range=(1, 2), seed=0)
+    prior = _Counting(make_policy_value(from_env(env, "tiny").eval())[0])
+    planner = MCTS(env, simulations=6, prior_net=prior, rollout_policy="prior", rollout_temperature=0.0,
+                   leaf_eval="utilization", value_net=_Filled(), seed=0)
+    td = env.reset()
+    for _ in range(2):  # a root with something packed
+        td = env.step(make_policy("first-fit", env)(td))["next"]
+    prior.calls = 0
+    tree, base = planner.search(td.clone())
+    filled = td["height_map"].sum((-2, -1)).double()
+    assert torch.equal(base, filled)  # the baseline is the root's own estimate, x V
+    assert prior.calls <= 2 + planner.simulations  # root prior, baseline move, one per new leaf
+    # every root child's score is the leaf's estimate minus the root's: > 0 once an item is
+    # placed (the stand-in grows with what is under the height map)
+    visited = tree.children_visits[:, 0] > 0
+    assert visited.any() and (tree.node_values[:, 0] > 0).all()
+    out = planner(td.clone())
+    assert out["action_mask"].gather(1, out["action"][:, None]).all()
+
+
+def test_make_mcts_reads_a_value_file_and_refuses_others(tmp_path):
+    env = PackingEnv(batch_size=1, bin_size=(4, 4, 4), generator="rs", size_range=(1, 2), seed=0)
+    net = from_env(env, "tiny")
+    plain = save_checkpoint(tmp_path / "net.pt", net)
+    value = save_checkpoint(tmp_path / "value.pt", net, value_target=VALUE_TARGET)
+    planner = make_mcts(env, simulations=3, rollout_policy="prior", checkpoint=plain,
+                        leaf_eval="utilization", value_checkpoint=value)
+    assert planner.leaf_eval == "utilization" and planner.value_net is not None
+    assert planner(env.reset())["action"].shape == (1,)
+    root = env.reset()
+    assert load_value_network(value).state_value(root["height_map"], root["buffer"]).shape == (1, 1)
+    with pytest.raises(ValueError, match="not a value file"):
+        make_mcts(env, checkpoint=plain, leaf_eval="utilization", value_checkpoint=plain)
+    with pytest.raises(ValueError, match="go together"):
+        make_mcts(env, checkpoint=plain, leaf_eval="utilization")
+    with pytest.raises(ValueError, match="go together"):
+        make_mcts(env, checkpoint=plain, value_checkpoint=value)
+    with pytest.raises(ValueError, match="needs a value_net"):
+        MCTS(env, leaf_eval="utilization")
+
+
+def test_fit_value_recipe_writes_a_value_file_the_search_reads(tmp_path, capsys):
+    ns = runpy.run_path(str(ROOT / "recipes" / "fit_value.py"), run_name="recipe")
+    out = tmp_path / "value.pt"
+    fit = ns["main"](["--cell", "cut2_k0_b3", "--episodes", "2", "--valid", "1", "--epochs", "1",
+                      "--out", str(out)])
+    assert fit["episodes"] == 2 and "held-out mse" in capsys.readouterr().out
+    from rlpack.models import load_checkpoint
+
+    data = load_checkpoint(out)
+    assert data["value_target"] == VALUE_TARGET and data["cell"] == "cut2_k0_b3"
+    assert data["command"].startswith("python recipes/fit_value.py --cell cut2_k0_b3")
+    assert load_value_network(out) is not None
+    assert ns["SEED"] not in (0, 1000003, 424242)  # neither training's, held-out's nor the sweep's
