@@ -3,8 +3,8 @@
 The cell's committed network plays greedily on generated sequences of its data set
 (never Zhao's files; a seed no table or adoption rule spends); every decision's state is
 labelled with the utilisation that episode ended at, and the network's value trunk and
-head are regressed on those labels (``rlpack.algorithms.value_fit``). The policy is
-untouched. The file is the search's ``value_checkpoint`` (``leaf_eval="utilization"``)::
+head (started afresh) are regressed on those labels (``rlpack.algorithms.value_fit``).
+The policy is untouched. The file is the search's ``value_checkpoint`` (``leaf_eval="utilization"``)::
 
     python recipes/fit_value.py --cell cut1_k0_b1
     python recipes/search_sweep.py --cell cut1_k0_b1 --set "" \\
@@ -67,13 +67,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def with_value_trunk(net: PackingNet) -> PackingNet:
-    """``net`` itself, or, when it was saved policy only, the same policy with a fresh
-    value trunk and head (the two-trunk network of its config)."""
-    if net.value_missing != "policy-only":
-        return net
+def with_fresh_value(net: PackingNet, seed: int) -> PackingNet:
+    """``net``'s policy with a freshly initialised value trunk and head (seeded). A cell's
+    value part was never fitted to anything a leaf needs, and the RL stage's weight decay
+    shrinks it towards dead units: starting it again is what lets the fit move it."""
+    torch.manual_seed(seed)
     full = PackingNet(net.shape, net.config)
-    missing, unexpected = full.load_state_dict(net.state_dict(), strict=False)
+    policy = {k: v for k, v in net.state_dict().items() if k.startswith("policy_")}
+    missing, unexpected = full.load_state_dict(policy, strict=False)
     assert not unexpected and all(k.startswith("value_") for k in missing), (missing, unexpected)
     return full
 
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> dict:
     cell = CELLS[args.cell]
     source = args.network or cell.network_path
     out = args.out or VALUE_DIR / f"{cell.name}.pt"
-    net = with_value_trunk(load_network(source))
+    net = with_fresh_value(load_network(source), args.seed)
     net.set_precision(resolve_precision("auto"))
     keys = observation_keys(net)
     policy = NetworkPolicy(net)

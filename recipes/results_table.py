@@ -291,10 +291,13 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
              "(non-oracle, 100 simulations, the network as prior) against the network alone on "
              "1..100. The published columns give the figure and the network's distance to it "
              "(not paired: the papers give means only). From `docs/studies/cells.json` "
-             "(`python recipes/cell_results.py --cells CELL --simulations 100 [--root-selection halving]`).", "",
+             "(`python recipes/cell_results.py --cells CELL --simulations 100 [--root-selection halving]`; "
+             "the value-leaf search, PUCT with the leaves scored by the cell's value network instead "
+             "of rollouts: `python recipes/fit_value.py --cell CELL`, then `--leaf-eval utilization`).", "",
              "| cell | network, 1..100 | − best, 1..100 | − best, 101..300 | PUCT search − network "
-             "| halving search − network | Zhao et al. 2021 | public reproduction | Puche & Lee 2022 |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| halving search − network | value-leaf search − network | Zhao et al. 2021 "
+             "| public reproduction | Puche & Lee 2022 |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     commands = []
     for name, cell in cells.items():
         if "test" not in cell or " " in name:  # only the nine committed cells
@@ -306,7 +309,7 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
         for value in (target(k, b, data, "Zhao"), PUBLIC_REPRODUCTION.get(data) if (k, b) == (0, 1) else None,
                       target(k, b, data, "Puche & Lee")):
             published_cols.append("–" if value is None else f"{100 * value:.1f} ({100 * (ours - value):+.1f})")
-        search = [_pm((cell.get(key) or {}).get("search_minus_network")) for key in ("search", "search_halving")]
+        search = [_pm((cell.get(key) or {}).get("search_minus_network")) for key in ("search", "search_halving", "search_value")]
         lines.append(f"| {name} | {100 * ours:.1f}% | {_pm(cell['test'].get('network_minus_best'))} | "
                      f"{_pm((cell.get('further') or {}).get('network_minus_best'))} | "
                      + " | ".join(search + published_cols) + " |")

@@ -57,6 +57,18 @@ def test_fit_moves_the_value_only_and_lowers_its_error():
     assert all(torch.equal(v, net.state_dict()[k]) for k, v in policy_before.items())
 
 
+def test_the_value_starts_at_the_labels_mean_everywhere():
+    from rlpack.algorithms.value_fit import start_at_mean
+
+    seqs = _sequences(3)
+    env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **TINY)
+    net = from_env(env, "tiny")
+    data = policy_episodes(env, make_policy("first-fit", env), observation_keys(net))
+    start_at_mean(net, data["final_utilization"])
+    value = net.state_value(data["height_map"], data["buffer"]).reshape(-1)
+    assert torch.allclose(value, data["final_utilization"].mean().expand_as(value), atol=1e-5)
+
+
 def test_fit_refuses_a_shared_trunk_and_bad_settings():
     env = PackingEnv(batch_size=1, **TINY)
     shared = from_env(env, NetConfig.preset("tiny", shared_trunk=True))

@@ -11,7 +11,8 @@ episode ends at from there, averaged over the futures the generator produces
   sequences and keeps every decision's observation with the utilisation its episode
   ended at (``final_utilization``);
 * :func:`fit_value` regresses the network's value head and its own trunk on them (mean
-  squared error, Adam); the policy's weights do not move;
+  squared error, Adam; the head starts at the labels' mean, :func:`start_at_mean`); the
+  policy's weights do not move;
 * :func:`value_error` is the mean squared error on other episodes (held out);
 * ``recipes/fit_value.py`` writes the network with ``value_target`` =
   :data:`~rlpack.models.VALUE_TARGET`; :func:`rlpack.models.load_value_network` reads it
@@ -45,7 +46,7 @@ from torchrl.envs.utils import step_mdp
 from rlpack.envs import PackingEnv
 from rlpack.models import VALUE_TARGET, PackingNet, observation_keys
 
-__all__ = ["VALUE_TARGET", "fit_value", "policy_episodes", "value_error"]
+__all__ = ["VALUE_TARGET", "fit_value", "policy_episodes", "start_at_mean", "value_error"]
 
 
 def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequence[str]) -> TensorDictBase:
@@ -95,7 +96,8 @@ def fit_value(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: in
 
     Args:
         net: a network with its own value trunk (the paper's two networks); its value
-            trunk and head are trained in place, its policy is untouched.
+            trunk and head are trained in place (the head from :func:`start_at_mean`),
+            its policy is untouched.
         data: :func:`policy_episodes` output.
         epochs: passes over ``data``.
         batch_size: minibatch size.
@@ -121,6 +123,7 @@ def fit_value(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: in
                             else "has no value head"))
     device = net.value_head.weight.device
     data = data.to(device)
+    start_at_mean(net, data.get("final_utilization"))
     optimizer = torch.optim.Adam(net.value_parameters(), lr=lr)
     schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, lr_decay)
     t0, n, updates = time.perf_counter(), data.shape[0], 0
@@ -139,6 +142,17 @@ def fit_value(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: in
     net.eval()
     return {"value/loss": float(loss_sum) / n, "value/samples": float(n),
             "value/updates": float(updates), "value/time_s": time.perf_counter() - t0}
+
+
+def start_at_mean(net: PackingNet, target: torch.Tensor) -> None:
+    """Set ``net``'s value head to output the mean of ``target`` everywhere (zero weights,
+    the bias at the mean, through the tanh when the value has one). Started from an
+    output far from every label, the first steps' large errors drive the trunk's units
+    dead (seen with a 64x6 trunk at Adam's 1e-3: the fit then sat at a constant)."""
+    mean = target.float().mean().clamp(-0.999, 0.999)
+    with torch.no_grad():
+        net.value_head.weight.zero_()
+        net.value_head.bias.fill_(float(torch.atanh(mean)) if net.config.value_tanh else float(mean))
 
 
 def value_error(net: PackingNet, data: TensorDictBase, batch_size: int = 1024) -> dict[str, float]:
