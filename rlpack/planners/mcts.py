@@ -125,7 +125,8 @@ class MCTS(TensorDictModuleBase):
         paired_baseline: non-oracle only: score each simulation against the baseline
             played on that simulation's own drawn items (common random numbers), not
             on one separate draw. Costs one more rollout per simulation; it removes
-            the luck of the draw from the comparison between actions.
+            the luck of the draw from the comparison between actions. Not with
+            ``leaf_eval="utilization"``, whose baseline is the root's estimate.
         rollouts_per_leaf: rollouts averaged per new leaf (torch backend).
         backend: ``"auto"``, ``"numba"`` or ``"torch"``. The torch search keeps its
             states and trees on the env's device (a GPU too: no copies to the host but
