@@ -252,7 +252,7 @@ def test_cells_section_sums_a_networks_runs_and_says_what_was_not_recorded(tmp_p
     lines = ns["_cells_section"](path, published)
     rows = [line for line in lines if line.startswith("| cut2")]
     assert rows == ["| cut2_k0_b3 | 74.5% | -0.65 ± 1.28 (43/5/52) | -0.65 ± 1.28 (43/5/52) | "
-                    "+1.77 ± 1.28 (43/5/52) | – | – | – | 77.1 (-2.6) |"]
+                    "+1.77 ± 1.28 (43/5/52) | – | – | – | – | 77.1 (-2.6) |"]
     made = next(line for line in lines if line.startswith("- `cut2_k0_b3`"))
     assert "supervised (best) + self-critical RL; 94 min (+ 1 run whose minutes were not recorded)" in made
     assert "3.00 M frames; 600 RL updates" in made
