@@ -41,7 +41,7 @@ from rlpack.models.precision import resolve_precision  # noqa: E402
 
 # ---------------------------------------------------------------- config
 SEED = 7000003  # generated sequences of the fit: not training's (0 and up), held-out's, nor a rule's
-EPISODES = 3000  # training episodes (x ~50-100 decisions)
+EPISODES = 3000  # training episodes (15-20 decisions each at b=1: ~55,000 states)
 VALID = 300  # held-out episodes, the next sequences of the same seed
 EPOCHS = 4
 BATCH = 256
@@ -71,8 +71,9 @@ def with_fresh_value(net: PackingNet, seed: int) -> PackingNet:
     """``net``'s policy with a freshly initialised value trunk and head (seeded). A cell's
     value part was never fitted to anything a leaf needs, and the RL stage's weight decay
     shrinks it towards dead units: starting it again is what lets the fit move it."""
-    torch.manual_seed(seed)
-    full = PackingNet(net.shape, net.config)
+    with torch.random.fork_rng():  # the fresh weights come from ``seed``, torch's stream is untouched
+        torch.manual_seed(seed)
+        full = PackingNet(net.shape, net.config)
     policy = {k: v for k, v in net.state_dict().items() if k.startswith("policy_")}
     missing, unexpected = full.load_state_dict(policy, strict=False)
     assert not unexpected and all(k.startswith("value_") for k in missing), (missing, unexpected)
