@@ -32,16 +32,18 @@ Examples:
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
 from torchrl.collectors import Collector
 
 from rlpack.envs import PackingEnv
 from rlpack.models import PackingNet, masked_logits, observation_keys
 
-__all__ = ["TeacherLabels", "fit_policy", "teacher_steps"]
+__all__ = ["TeacherLabels", "adam_epochs", "fit_policy", "teacher_steps"]
 
 
 class TeacherLabels(TensorDictModuleBase):
@@ -113,6 +115,50 @@ def teacher_steps(env: PackingEnv, teacher: TensorDictModuleBase, episodes: int,
     return torch.cat(parts)
 
 
+def check_fit_settings(epochs: int, batch_size: int, lr_decay: float) -> None:
+    """Raise ``ValueError`` naming ``epochs`` or ``batch_size`` below 1, or ``lr_decay``
+    outside (0, 1]: the settings of :func:`adam_epochs`."""
+    if epochs < 1 or batch_size < 1:
+        raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
+    if not 0 < lr_decay <= 1:
+        raise ValueError(f"lr_decay must be in (0, 1], got {lr_decay}")
+
+
+def adam_epochs(parameters, data: TensorDictBase, epochs: int, batch_size: int, lr: float,
+                lr_decay: float, generator: torch.Generator | None,
+                batch_loss: Callable[[TensorDictBase], tuple[Tensor, dict[str, Tensor]]]) -> tuple[dict[str, float], int]:
+    """Adam on ``parameters`` over shuffled minibatches of ``data``, ``epochs`` passes, the
+    learning rate times ``lr_decay`` after each (a fresh optimiser).
+
+    Args:
+        batch_loss: a minibatch -> ``(loss, totals)``; ``totals`` (e.g. the loss times the
+            batch size, correct picks) are summed over each epoch.
+
+    Returns:
+        The last epoch's summed ``totals`` and the number of updates.
+
+    The settings are the caller's to check first (:func:`check_fit_settings`), before it
+    moves or changes anything.
+    """
+    device = data.device or "cpu"  # the data is where the network is (its callers move it)
+    optimizer = torch.optim.Adam(parameters, lr=lr)
+    schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, lr_decay)
+    n, updates, sums = data.shape[0], 0, {}
+    for _ in range(epochs):
+        order = torch.randperm(n, generator=generator).to(device)
+        sums = {}
+        for start in range(0, n, batch_size):
+            loss, totals = batch_loss(data[order[start:start + batch_size]])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            updates += 1
+            for key, value in totals.items():
+                sums[key] = sums.get(key, 0.0) + value.detach()
+        schedule.step()
+    return {key: float(value) for key, value in sums.items()}, updates
+
+
 def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: int = 256,
                lr: float = 1e-3, generator: torch.Generator | None = None,
                lr_decay: float = 1.0) -> dict[str, float]:
@@ -131,32 +177,20 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
         ``pretrain/loss`` and ``pretrain/accuracy`` (agreement with the teacher) of the
         last epoch, ``pretrain/samples``, ``pretrain/updates`` and ``pretrain/time_s``.
     """
-    if epochs < 1 or batch_size < 1:
-        raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
-    if not 0 < lr_decay <= 1:
-        raise ValueError(f"lr_decay must be in (0, 1], got {lr_decay}")
+    check_fit_settings(epochs, batch_size, lr_decay)
     keys = observation_keys(net)
-    device = net.policy_head.weight.device
-    data = data.to(device)
-    optimizer = torch.optim.Adam(net.policy_parameters(), lr=lr)
-    schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, lr_decay)
-    t0, n, updates = time.perf_counter(), data.shape[0], 0
-    for _ in range(epochs):
-        order = torch.randperm(n, generator=generator).to(device)
-        loss_sum = hits = torch.zeros((), device=device)
-        for start in range(0, n, batch_size):
-            batch = data[order[start:start + batch_size]]
-            logits = masked_logits(net.policy_logits(*(batch.get(k) for k in keys)),
-                                   batch.get("action_mask"))
-            target = batch.get("action").reshape(-1).long()
-            loss = torch.nn.functional.cross_entropy(logits, target)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            updates += 1
-            loss_sum = loss_sum + loss.detach() * len(target)
-            hits = hits + (logits.detach().argmax(-1) == target).sum()
-        schedule.step()
-    return {"pretrain/loss": float(loss_sum) / n, "pretrain/accuracy": float(hits) / n,
+    data = data.to(net.policy_head.weight.device)
+
+    def batch_loss(batch: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        logits = masked_logits(net.policy_logits(*(batch.get(k) for k in keys)),
+                               batch.get("action_mask"))
+        target = batch.get("action").reshape(-1).long()
+        loss = torch.nn.functional.cross_entropy(logits, target)
+        return loss, {"loss": loss * len(target), "hits": (logits.argmax(-1) == target).sum()}
+
+    t0, n = time.perf_counter(), data.shape[0]
+    sums, updates = adam_epochs(net.policy_parameters(), data, epochs, batch_size, lr, lr_decay,
+                                generator, batch_loss)
+    return {"pretrain/loss": sums["loss"] / n, "pretrain/accuracy": sums["hits"] / n,
             "pretrain/samples": float(n), "pretrain/updates": float(updates),
             "pretrain/time_s": time.perf_counter() - t0}

@@ -46,6 +46,8 @@ from torchrl.envs.utils import step_mdp
 from rlpack.envs import PackingEnv
 from rlpack.models import VALUE_TARGET, PackingNet, observation_keys
 
+from .imitation import adam_epochs, check_fit_settings
+
 __all__ = ["VALUE_TARGET", "fit_value", "policy_episodes", "start_at_mean", "value_error"]
 
 
@@ -81,12 +83,9 @@ def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequenc
     return data
 
 
-def _value_batches(net: PackingNet, data: TensorDictBase, batch_size: int, order: torch.Tensor):
-    keys = observation_keys(net)
-    for start in range(0, data.shape[0], batch_size):
-        batch = data[order[start:start + batch_size]]
-        yield net.state_value(*(batch.get(k) for k in keys)).reshape(-1).float(), \
-            batch.get("final_utilization").reshape(-1).float()
+def _value_and_target(net: PackingNet, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    value = net.state_value(*(batch.get(k) for k in observation_keys(net)))
+    return value.reshape(-1).float(), batch.get("final_utilization").reshape(-1).float()
 
 
 def fit_value(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: int = 256,
@@ -113,34 +112,25 @@ def fit_value(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: in
         ValueError: the network shares its trunk with the policy (fitting the value
             would move the policy), has no value head, or a setting is out of range.
     """
-    if epochs < 1 or batch_size < 1:
-        raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
-    if not 0 < lr_decay <= 1:
-        raise ValueError(f"lr_decay must be in (0, 1], got {lr_decay}")
+    check_fit_settings(epochs, batch_size, lr_decay)
     if net.config.shared_trunk or net.value_head is None:
         raise ValueError("fit_value trains a value trunk of its own: this network "
                          + ("shares its trunk with the policy" if net.config.shared_trunk
                             else "has no value head"))
-    device = net.value_head.weight.device
-    data = data.to(device)
+    data = data.to(net.value_head.weight.device)
     start_at_mean(net, data.get("final_utilization"))
-    optimizer = torch.optim.Adam(net.value_parameters(), lr=lr)
-    schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, lr_decay)
-    t0, n, updates = time.perf_counter(), data.shape[0], 0
+
+    def batch_loss(batch: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        value, target = _value_and_target(net, batch)
+        loss = torch.nn.functional.mse_loss(value, target)
+        return loss, {"loss": loss * len(target)}
+
+    t0, n = time.perf_counter(), data.shape[0]
     net.train()
-    for _ in range(epochs):
-        order = torch.randperm(n, generator=generator).to(device)
-        loss_sum = torch.zeros((), device=device)
-        for value, target in _value_batches(net, data, batch_size, order):
-            loss = torch.nn.functional.mse_loss(value, target)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            updates += 1
-            loss_sum = loss_sum + loss.detach() * len(target)
-        schedule.step()
+    sums, updates = adam_epochs(net.value_parameters(), data, epochs, batch_size, lr, lr_decay,
+                                generator, batch_loss)
     net.eval()
-    return {"value/loss": float(loss_sum) / n, "value/samples": float(n),
+    return {"value/loss": sums["loss"] / n, "value/samples": float(n),
             "value/updates": float(updates), "value/time_s": time.perf_counter() - t0}
 
 
@@ -159,9 +149,9 @@ def value_error(net: PackingNet, data: TensorDictBase, batch_size: int = 1024) -
     """``net``'s value against ``data["final_utilization"]``: mean squared error, and the
     same for a constant (the mean target), so ``1 - mse / variance`` is the share of the
     outcome's variance the network explains."""
-    order = torch.arange(data.shape[0])
     with torch.no_grad():
-        pairs = list(_value_batches(net, data, batch_size, order))
+        pairs = [_value_and_target(net, data[start:start + batch_size])
+                 for start in range(0, data.shape[0], batch_size)]
     value, target = torch.cat([p[0] for p in pairs]), torch.cat([p[1] for p in pairs])
     mse, variance = float(((value - target) ** 2).mean()), float(target.var(unbiased=False))
     return {"mse": mse, "variance": variance, "explained": 1.0 - mse / max(variance, 1e-12)}
