@@ -58,6 +58,7 @@ from rlpack.distributed import evaluate_split
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads, versions
 from rlpack.models import load_checkpoint
 from rlpack.models.precision import resolve_precision
+from rlpack.planners import VALUE_FILE_LEAVES
 from rlpack.planners.items import ItemModel, SequenceTails
 from rlpack.training import read_metric
 from rlpack.training.loop import MAY_CHANGE_ON_RESUME  # run control, not what is learnt
@@ -91,15 +92,27 @@ HALVING_BY_CELL: dict[str, dict] = {
 SEARCHES = {"puct": ("search", "Non-oracle MCTS,"),
             "halving": ("search_halving", "Non-oracle MCTS with sequential halving")}
 #: leaf evaluation -> (study key suffix, row label prefix per root selection): the paper's
-#: greedy rollouts, or the cell's value network's estimate of the final utilisation
-#: (``recipes/fit_value.py``, ``VALUE_DIR/CELL.pt``; no rollouts)
+#: greedy rollouts, the cell's value network's estimate of the final utilisation
+#: (``recipes/fit_value.py``, ``VALUE_DIR/CELL.pt``; no rollouts), or both, half and half
+#: (AlphaGo's mixed leaves, ``LEAF_MIX``)
 LEAVES = {"rollout": ("", {root: prefix for root, (_, prefix) in SEARCHES.items()}),
           "utilization": ("_value", {"puct": "Non-oracle MCTS with value leaves,",
-                                     "halving": "Non-oracle MCTS with value leaves and sequential halving"})}
+                                     "halving": "Non-oracle MCTS with value leaves and sequential halving"}),
+          "mixed": ("_mixed", {"puct": "Non-oracle MCTS with mixed leaves,",
+                               "halving": "Non-oracle MCTS with mixed leaves and sequential halving"})}
+#: the rollout's weight in a mixed leaf: Silver et al. 2016's lambda, fixed at their 0.5 (not tuned here)
+LEAF_MIX = 0.5
 VALUE_DIR = pathlib.Path("docs/results/networks/values")  # a cell's value file: VALUE_DIR/CELL.pt
 VALUE_LABEL = ("Non-oracle MCTS with value leaves, {sims} sims, the cell's trained network as prior, "
                "leaves scored by its value network's final utilisation, unseen items drawn from "
                "{items} (rlpack)")
+MIXED_LABEL = ("Non-oracle MCTS with mixed leaves, {sims} sims, the cell's trained network as prior, "
+               "leaves scored half by its value network's final utilisation and half by a greedy "
+               "rollout, unseen items drawn from {items} (rlpack)")
+MIXED_HALVING_LABEL = ("Non-oracle MCTS with mixed leaves and sequential halving at the root (m={m}, "
+                       "q_scale {q:g}), {sims} sims, the cell's trained network as prior, leaves "
+                       "scored half by its value network's final utilisation and half by a greedy "
+                       "rollout, unseen items drawn from {items} (rlpack)")
 VALUE_HALVING_LABEL = ("Non-oracle MCTS with value leaves and sequential halving at the root (m={m}, "
                        "q_scale {q:g}), {sims} sims, the cell's trained network as prior, leaves "
                        "scored by its value network's final utilisation, unseen items drawn from "
@@ -415,9 +428,10 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
         key = search_key(root_selection, items, leaf_eval)
         setting = search_setting(root_selection, cell.name)
         leaves = {}
-        if leaf_eval == "utilization":
+        if leaf_eval in VALUE_FILE_LEAVES:
             values = value_file(cell, network_path)
-            leaves = {"leaf_eval": leaf_eval, "value_checkpoint": str(values)}
+            leaves = {"leaf_eval": leaf_eval, "value_checkpoint": str(values),
+                      **({"leaf_mix": LEAF_MIX} if leaf_eval == "mixed" else {})}
         kwargs = search_kwargs(cell, network_path, simulations, item_model(cell, items), **setting,
                                **leaves)
         search = evaluate_split("mcts", test_data, workers, policy_kwargs=kwargs, **env)
@@ -426,7 +440,8 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                     "search_minus_network": paired_difference(search, test_alone)}
         if leaves:
             out[key].update(leaf_eval=leaf_eval, value_network=str(values),
-                            value_sha256=file_digest(values))
+                            value_sha256=file_digest(values),
+                            **{k: v for k, v in leaves.items() if k == "leaf_mix"})
         print(f"{cell.name}  search ({root_selection}): {search.summary()['mean']['utilization']:.4f} "
               f"paired vs network {out[key]['search_minus_network']['mean'] * 100:+.2f}", flush=True)
     return out
@@ -514,11 +529,13 @@ def search_label(search: dict) -> str:
     """A search row's name: PUCT (the paper's) or halving at the root, with its settings."""
     items = ITEM_MODELS[search.get("item_model", "uniform")]
     setting = search.get("setting") or {}
-    if search.get("leaf_eval") == "utilization":
+    if search.get("leaf_eval") in VALUE_FILE_LEAVES:
+        value = search["leaf_eval"] == "utilization"
         if setting.get("root_selection") == "halving":
-            return VALUE_HALVING_LABEL.format(m=setting["considered_actions"], q=setting["q_scale"],
-                                              sims=search["simulations"], items=items)
-        return VALUE_LABEL.format(sims=search["simulations"], items=items)
+            label = VALUE_HALVING_LABEL if value else MIXED_HALVING_LABEL
+            return label.format(m=setting["considered_actions"], q=setting["q_scale"],
+                                sims=search["simulations"], items=items)
+        return (VALUE_LABEL if value else MIXED_LABEL).format(sims=search["simulations"], items=items)
     if setting.get("root_selection") == "halving":
         return HALVING_LABEL.format(m=setting["considered_actions"], q=setting["q_scale"],
                                     sims=search["simulations"], items=items)
@@ -537,8 +554,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--root-selection", choices=list(SEARCHES), default="puct",
                    help="the search's root: PUCT (the paper's) or sequential halving (search_setting)")
     p.add_argument("--leaf-eval", choices=list(LEAVES), default="rollout",
-                   help="the search's leaves: greedy rollouts (the paper's) or the cell's value "
-                        "network (VALUE_DIR/CELL.pt, recipes/fit_value.py)")
+                   help="the search's leaves: greedy rollouts (the paper's), the cell's value "
+                        "network (VALUE_DIR/CELL.pt, recipes/fit_value.py), or both mixed (LEAF_MIX)")
     p.add_argument("--network", type=pathlib.Path, default=None,
                    help="score this network file in the cell's place (one --cells only)")
     p.add_argument("--threads", type=int, default=1)

@@ -109,6 +109,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     mcts.add_argument("--value-checkpoint", default=None, metavar="PATH",
                       help="score new leaves by this value file's estimate of the final "
                            "utilisation (recipes/fit_value.py; leaf_eval='utilization'), no rollouts")
+    mcts.add_argument("--leaf-mix", type=float, default=None, metavar="LAMBDA",
+                      help="with --value-checkpoint: score a leaf (1 - LAMBDA) x the value's "
+                           "estimate + LAMBDA x a rollout's (AlphaGo's mixed leaves; 0.5 theirs)")
     look = p.add_argument_group("looking at packings")
     look.add_argument("--physics", action="store_true",
                       help="MuJoCo check of every packing (needs the physics extra)")
@@ -132,13 +135,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--policy-kwargs must be a JSON object")
     if args.checkpoint is not None:
         args.policy_kwargs["checkpoint"] = args.checkpoint
+    if args.leaf_mix is not None and args.value_checkpoint is None:
+        p.error("--leaf-mix mixes a rollout with the value of --value-checkpoint FILE: name the file")
     if args.item_tails and args.item_data is None:
         p.error("--item-tails continues the training sequences of --item-data FILE: name the file")
     planner = {"simulations": args.simulations, "rollout_policy": args.rollout_policy,
                "item_data": args.item_data, "oracle": True if args.oracle else None,
                "item_tails": True if args.item_tails else None,
                "value_checkpoint": args.value_checkpoint,
-               "leaf_eval": "utilization" if args.value_checkpoint else None}
+               "leaf_mix": args.leaf_mix,
+               "leaf_eval": None if args.value_checkpoint is None else
+               "utilization" if args.leaf_mix is None else "mixed"}
     planner = {k: v for k, v in planner.items() if v is not None}
     if planner and args.policy != "mcts":
         flags = ('--' + k.replace('_', '-') for k in planner if k != "leaf_eval")

@@ -293,11 +293,14 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
              "(not paired: the papers give means only). From `docs/studies/cells.json` "
              "(`python recipes/cell_results.py --cells CELL --simulations 100 [--root-selection halving]`; "
              "the value-leaf search, PUCT with the leaves scored by the cell's value network instead "
-             "of rollouts: `python recipes/fit_value.py --cell CELL`, then `--leaf-eval utilization`).", "",
+             "of rollouts: `python recipes/fit_value.py --cell CELL`, then `--leaf-eval utilization`; the "
+             "mixed-leaf search, each leaf scored half by that value and half by a greedy rollout, "
+             "AlphaGo's lambda = 0.5: `--leaf-eval mixed`).", "",
              "| cell | network, 1..100 | − best, 1..100 | − best, 101..300 | PUCT search − network "
-             "| halving search − network | value-leaf search − network | Zhao et al. 2021 "
+             "| halving search − network | value-leaf search − network | mixed-leaf search − network "
+             "| Zhao et al. 2021 "
              "| public reproduction | Puche & Lee 2022 |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     commands = []
     for name, cell in cells.items():
         if "test" not in cell or " " in name:  # only the nine committed cells
@@ -309,7 +312,7 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
         for value in (target(k, b, data, "Zhao"), PUBLIC_REPRODUCTION.get(data) if (k, b) == (0, 1) else None,
                       target(k, b, data, "Puche & Lee")):
             published_cols.append("–" if value is None else f"{100 * value:.1f} ({100 * (ours - value):+.1f})")
-        search = [_pm((cell.get(key) or {}).get("search_minus_network")) for key in ("search", "search_halving", "search_value")]
+        search = [_pm((cell.get(key) or {}).get("search_minus_network")) for key in ("search", "search_halving", "search_value", "search_mixed")]
         lines.append(f"| {name} | {100 * ours:.1f}% | {_pm(cell['test'].get('network_minus_best'))} | "
                      f"{_pm((cell.get('further') or {}).get('network_minus_best'))} | "
                      + " | ".join(search + published_cols) + " |")

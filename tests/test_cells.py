@@ -284,6 +284,11 @@ def test_value_leaf_rows_have_their_own_kind_and_a_value_file_of_the_cells_netwo
     label = recipe["search_label"]({"simulations": 100, "item_model": "training", "setting": {},
                                     "leaf_eval": "utilization"})
     assert label.startswith(kinds["search_value"][0]) and label.endswith(suffix)
+    assert not kinds["search_mixed"][0].startswith(rollout_prefix)  # mixed leaves: a kind of their own
+    assert not kinds["search_mixed"][0].startswith(kinds["search_value"][0])
+    label = recipe["search_label"]({"simulations": 100, "item_model": "training", "setting": {},
+                                    "leaf_eval": "mixed", "leaf_mix": 0.5})
+    assert label.startswith(kinds["search_mixed"][0]) and "half by a greedy rollout" in label
     cell = recipe["CELLS"]["rs_k0_b1"]
     net = save_checkpoint(tmp_path / "net.pt", PackingNet(EnvShape((10, 10, 10)), "tiny"))
     value_file = recipe["value_file"]

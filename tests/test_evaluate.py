@@ -252,7 +252,7 @@ def test_cells_section_sums_a_networks_runs_and_says_what_was_not_recorded(tmp_p
     lines = ns["_cells_section"](path, published)
     rows = [line for line in lines if line.startswith("| cut2")]
     assert rows == ["| cut2_k0_b3 | 74.5% | -0.65 ± 1.28 (43/5/52) | -0.65 ± 1.28 (43/5/52) | "
-                    "+1.77 ± 1.28 (43/5/52) | – | – | – | – | 77.1 (-2.6) |"]
+                    "+1.77 ± 1.28 (43/5/52) | – | – | – | – | – | 77.1 (-2.6) |"]
     made = next(line for line in lines if line.startswith("- `cut2_k0_b3`"))
     assert "supervised (best) + self-critical RL; 94 min (+ 1 run whose minutes were not recorded)" in made
     assert "3.00 M frames; 600 RL updates" in made
@@ -354,6 +354,12 @@ def test_recipe_value_leaves_read_a_value_file_and_only_for_the_planner(tmp_path
     main(["--policy", "mcts", "--simulations", "2", "--checkpoint", str(net), "--rollout-policy", "prior",
           "--value-checkpoint", str(value), *_quick(tmp_path)])
     assert (tmp_path / "out").is_dir()
+    with pytest.raises(SystemExit):
+        main(["--policy", "mcts", "--simulations", "2", "--checkpoint", str(net), "--leaf-mix", "0.5",
+              *_quick(tmp_path)])
+    assert "--leaf-mix mixes a rollout with the value of --value-checkpoint" in capsys.readouterr().err
+    main(["--policy", "mcts", "--simulations", "2", "--checkpoint", str(net), "--rollout-policy", "prior",
+          "--value-checkpoint", str(value), "--leaf-mix", "0.5", *_quick(tmp_path)])
 
 
 def test_recipe_checks_the_against_policy_before_any_work(tmp_path):

@@ -122,6 +122,38 @@ def test_utilization_leaves_score_the_estimate_against_the_roots_without_rollout
     assert out["action_mask"].gather(1, out["action"][:, None]).all()
 
 
+def test_mixed_leaves_score_the_lambda_mix_of_the_value_and_a_rollout():
+    """AlphaGo's mixed leaves: the baseline and every leaf's score are ``(1 - lambda)`` x the
+    utilisation leaves' + ``lambda`` x the rollout leaves' (greedy rollouts: the same
+    draws give the same rollouts), and the search still acts feasibly."""
+    env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), buffer_size=2, generator="rs",
+                     size_range=(1, 2), seed=0)
+    prior = make_policy_value(from_env(env, "tiny").eval())[0]
+
+    def planner(leaf_eval, **kwargs):
+        return MCTS(env, simulations=6, prior_net=prior, rollout_policy="prior", rollout_temperature=0.0,
+                    leaf_eval=leaf_eval, value_net=_Filled(), paired_baseline=False, seed=0, **kwargs)
+
+    td = env.reset()
+    for _ in range(2):
+        td = env.step(make_policy("first-fit", env)(td))["next"]
+    mixed, value, rollouts = planner("mixed", leaf_mix=0.25), planner("utilization"), planner("rollout")
+    bases = [p.search(td.clone())[1] for p in (mixed, value, rollouts)]
+    assert torch.allclose(bases[0], 0.75 * bases[1] + 0.25 * bases[2])
+    base_value, base_rollout = torch.tensor([3.0, 5.0]).double(), torch.tensor([7.0, 2.0]).double()
+    scores = [mixed._evaluate(td.clone(), 0.75 * base_value + 0.25 * base_rollout),
+              value._evaluate(td.clone(), base_value), rollouts._evaluate(td.clone(), base_rollout)]
+    assert torch.allclose(scores[0], 0.75 * scores[1] + 0.25 * scores[2])
+    assert not torch.allclose(scores[1], scores[2])  # the mix is not trivially one of them
+    out = mixed(td.clone())
+    assert out["action_mask"].gather(1, out["action"][:, None]).all()
+    assert "leaf_mix=0.25" in mixed.extra_repr()
+    with pytest.raises(ValueError, match="leaf_mix must be in"):
+        planner("mixed", leaf_mix=1.5)
+    with pytest.raises(ValueError, match="needs a value_net"):
+        MCTS(env, leaf_eval="mixed")
+
+
 def test_make_mcts_reads_a_value_file_and_refuses_others(tmp_path):
     env = PackingEnv(batch_size=1, bin_size=(4, 4, 4), generator="rs", size_range=(1, 2), seed=0)
     net = from_env(env, "tiny")
@@ -139,6 +171,11 @@ def test_make_mcts_reads_a_value_file_and_refuses_others(tmp_path):
         make_mcts(env, checkpoint=plain, leaf_eval="utilization")
     with pytest.raises(ValueError, match="go together"):
         make_mcts(env, checkpoint=plain, value_checkpoint=value)
+    mixed = make_mcts(env, simulations=3, rollout_policy="prior", checkpoint=plain, leaf_eval="mixed",
+                      value_checkpoint=value, leaf_mix=0.5)
+    assert mixed.leaf_eval == "mixed" and mixed.leaf_mix == 0.5 and mixed.value_net is not None
+    with pytest.raises(ValueError, match="go together"):
+        make_mcts(env, checkpoint=plain, leaf_eval="mixed")
     with pytest.raises(ValueError, match="needs a value_net"):
         MCTS(env, leaf_eval="utilization")
 

@@ -24,7 +24,10 @@ from .items import ItemModel, SequenceTails
 from .mcts import MCTS
 from .tree import Tree, empty_tree
 
-__all__ = ["ItemModel", "MCTS", "SequenceTails", "Tree", "empty_tree", "make_mcts"]
+__all__ = ["ItemModel", "MCTS", "SequenceTails", "Tree", "VALUE_FILE_LEAVES", "empty_tree", "make_mcts"]
+
+#: the leaf evaluations read from a value file (``recipes/fit_value.py``)
+VALUE_FILE_LEAVES = ("utilization", "mixed")
 
 
 def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-fit",
@@ -44,20 +47,21 @@ def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-f
             is the prior (and the baseline, greedily, for ``"prior"`` rollouts) and its
             value head serves ``leaf_eval="value"``.
         seed: the planner's random seed.
-        leaf_eval: ``"rollout"``, ``"value"`` (the checkpoint's value head) or
-            ``"utilization"`` (needs ``value_checkpoint``; see :class:`MCTS`).
+        leaf_eval: ``"rollout"``, ``"value"`` (the checkpoint's value head),
+            ``"utilization"`` or ``"mixed"`` (both need ``value_checkpoint``; see :class:`MCTS`).
         item_data: a *training* sequence file whose item frequencies become the hidden
             item model (default: uniform over the env's size range).
         item_tails: continue ``item_data``'s sequences from the volume seen
             (:class:`SequenceTails`) instead of drawing i.i.d. by their frequencies.
         value_checkpoint: a value file (``recipes/fit_value.py``; :func:`rlpack.models.load_value_network`):
             its value network, trained on the final utilisation, scores the leaves of
-            ``leaf_eval="utilization"``; the prior and rollouts stay ``checkpoint``'s.
+            ``leaf_eval="utilization"`` (and half of ``"mixed"``'s, by default); the prior
+            and rollouts stay ``checkpoint``'s.
         **kwargs: other :class:`MCTS` arguments (``c_puct``, ``dirichlet_alpha``, ...).
 
     Raises:
         ValueError: a network-only setting without a checkpoint, ``leaf_eval="utilization"``
-            without a ``value_checkpoint`` of that target, or a ``value_checkpoint`` with
+            or ``"mixed"`` without a ``value_checkpoint`` of that target, or a ``value_checkpoint`` with
             another leaf evaluation.
 
     Examples:
@@ -75,8 +79,8 @@ def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-f
         if prior_net is None:
             raise ValueError("rollouts from the network ('prior') need a checkpoint")
         rollout_policy = "prior"
-    if (leaf_eval == "utilization") != (value_checkpoint is not None):
-        raise ValueError(f"leaf_eval='utilization' and value_checkpoint go together, got "
+    if (leaf_eval in VALUE_FILE_LEAVES) != (value_checkpoint is not None):
+        raise ValueError(f"leaf_eval in {VALUE_FILE_LEAVES} and value_checkpoint go together, got "
                          f"leaf_eval={leaf_eval!r}, value_checkpoint={value_checkpoint!r}")
     if value_checkpoint is not None:
         from rlpack.models import load_value_network, make_policy_value

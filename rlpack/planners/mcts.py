@@ -77,7 +77,7 @@ from .tree import (Tree, backward, empty_tree, expand, reset_tree, root_action, 
 
 OBSERVATION_KEYS = ("height_map", "buffer", "action_mask", "packed_items", "packed_volume", "cursor")
 HIDDEN_KEYS = ("sequence", "buffer_index", "sequence_id")
-LEAF_EVALS = ("rollout", "value", "utilization")
+LEAF_EVALS = ("rollout", "value", "utilization", "mixed")
 
 
 class MCTS(TensorDictModuleBase):
@@ -105,7 +105,11 @@ class MCTS(TensorDictModuleBase):
             trains it), or ``"utilization"`` (``value_net`` estimates the utilisation the
             episode ends at, :mod:`rlpack.algorithms.value_fit`; a leaf scores that
             estimate minus the root's, and the baseline is the root's estimate: no
-            rollouts at all).
+            rollouts at all), or ``"mixed"`` (AlphaGo's: a leaf's final volume is
+            ``(1 - leaf_mix)`` x the value estimate + ``leaf_mix`` x one rollout's, and
+            the baseline mixes the root's estimate and the baseline's rollout alike).
+        leaf_mix: ``"mixed"`` only: the rollout's weight (Silver et al. 2016's lambda,
+            best at 0.5 in their Go study).
         oracle: let simulations see the true rest of the sequence.
         item_model: the distribution of hidden items (non-oracle); default uniform
             over the item types of ``size_range``.
@@ -126,7 +130,7 @@ class MCTS(TensorDictModuleBase):
             played on that simulation's own drawn items (common random numbers), not
             on one separate draw. Costs one more rollout per simulation; it removes
             the luck of the draw from the comparison between actions. Not with
-            ``leaf_eval="utilization"``, whose baseline is the root's estimate.
+            ``leaf_eval="utilization"`` or ``"mixed"``, whose baselines hold the root's estimate.
         rollouts_per_leaf: rollouts averaged per new leaf (torch backend).
         backend: ``"auto"``, ``"numba"`` or ``"torch"``. The torch search keeps its
             states and trees on the env's device (a GPU too: no copies to the host but
@@ -151,6 +155,7 @@ class MCTS(TensorDictModuleBase):
         prior_temperature: float = 1.0,
         value_net: TensorDictModuleBase | None = None,
         leaf_eval: str = "rollout",
+        leaf_mix: float = 0.5,
         oracle: bool = False,
         item_model: ItemModel | None = None,
         size_range: Sequence[int] | None = None,
@@ -175,6 +180,8 @@ class MCTS(TensorDictModuleBase):
             raise ValueError(f"simulations must be >= 1, got {simulations!r}")
         if leaf_eval not in LEAF_EVALS:
             raise ValueError(f"leaf_eval must be one of {LEAF_EVALS}, got {leaf_eval!r}")
+        if not 0.0 <= float(leaf_mix) <= 1.0:
+            raise ValueError(f"leaf_mix must be in [0, 1], got {leaf_mix!r}")
         if leaf_eval != "rollout" and value_net is None:
             raise ValueError(f"leaf_eval={leaf_eval!r} needs a value_net")
         if not float(prior_temperature) > 0:
@@ -209,6 +216,7 @@ class MCTS(TensorDictModuleBase):
         self.num_actions = int(env.num_actions)
         self.simulations = int(simulations)
         self.leaf_eval = leaf_eval
+        self.leaf_mix = float(leaf_mix)
         self.oracle = bool(oracle)
         self.c_puct = float(c_puct)
         self.root_selection = root_selection
@@ -329,7 +337,7 @@ class MCTS(TensorDictModuleBase):
         else:
             base_volume, base_first = self._baseline_torch(root, visible, hidden_from, draws)
         V = float(np.prod(self.bin_size))
-        paired = self.paired_baseline and not self.oracle and self.leaf_eval != "utilization"
+        paired = self.paired_baseline and not self.oracle and self.leaf_eval not in ("utilization", "mixed")
         if "episode_baseline" in td.keys():
             greedy = base_volume
             base_volume = td.get("episode_baseline").reshape(R).double().to(self.device) * (V / 10.0)
@@ -439,8 +447,12 @@ class MCTS(TensorDictModuleBase):
         if self.leaf_eval == "utilization":  # the root's own estimate: no rollout
             V = float(np.prod(self.bin_size))
             return value_scores(self.value_net, td, self.value_key, self.network_dtype) * V, first
-        volume = rollout(self.model, td, self.baseline_policy)
-        return volume.double(), first
+        volume = rollout(self.model, td, self.baseline_policy).double()
+        if self.leaf_eval == "mixed":
+            V = float(np.prod(self.bin_size))
+            estimate = value_scores(self.value_net, td, self.value_key, self.network_dtype) * V
+            volume = (1.0 - self.leaf_mix) * estimate + self.leaf_mix * volume
+        return volume, first
 
     def _search_torch(self, tree: Tree, root, visible, hidden_from, draws, base_volume,
                       root_first: Tensor | None) -> Tensor:
@@ -504,7 +516,8 @@ class MCTS(TensorDictModuleBase):
         return paired_volume
 
     def _evaluate(self, leaves: TensorDictBase, base_volume: Tensor) -> Tensor:
-        """Scores of live leaf states ``[L]``: rollouts (averaged) or the value network."""
+        """Scores of live leaf states ``[L]`` against ``base_volume``: rollouts (averaged),
+        the value network, or both mixed."""
         V = float(np.prod(self.bin_size))
         if self.leaf_eval == "value":
             return value_scores(self.value_net, leaves, self.value_key, self.network_dtype)
@@ -514,9 +527,11 @@ class MCTS(TensorDictModuleBase):
         k = self.rollouts_per_leaf
         copies = leaves if k == 1 else leaves[
             torch.arange(leaves.shape[0], device=leaves.device).repeat_interleave(k)]
-        final = rollout(self.model, copies, self.rollout_policy).double()
-        score = (final - base_volume.repeat_interleave(k)) / V
-        return score.reshape(-1, k).mean(-1)
+        final = rollout(self.model, copies, self.rollout_policy).double().reshape(-1, k).mean(-1)
+        if self.leaf_eval == "mixed":
+            estimate = value_scores(self.value_net, leaves, self.value_key, self.network_dtype) * V
+            final = (1.0 - self.leaf_mix) * estimate + self.leaf_mix * final
+        return (final - base_volume) / V
 
     # ---------------------------------------------------------------- numba path
     def _kernel_args(self, root, visible, hidden_from, draws):
@@ -562,6 +577,7 @@ class MCTS(TensorDictModuleBase):
         return torch.from_numpy(paired_volume)
 
     def extra_repr(self) -> str:
+        mix = f", leaf_mix={self.leaf_mix:g}" if self.leaf_eval == "mixed" else ""
         return (f"simulations={self.simulations}, oracle={self.oracle}, backend={self.backend!r}, "
                 f"rollout={self.rollout_name or type(self.rollout_policy).__name__}, "
-                f"leaf_eval={self.leaf_eval!r}, c_puct={self.c_puct}, root={self.root_selection!r}")
+                f"leaf_eval={self.leaf_eval!r}{mix}, c_puct={self.c_puct}, root={self.root_selection!r}")
