@@ -60,6 +60,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--priors must be comma-separated numbers, got {args.priors!r}")
     if args.write is not None and len(args.priors) != 1:
         p.error(f"--write takes one weight in --priors, got {len(args.priors)}")
+    reads = load_network(CELLS[args.cell].network_path).config
+    if reads.score_planes:
+        p.error(f"--cell {args.cell}: its network already reads {reads.score_planes!r}'s ranking "
+                f"(score_prior {reads.score_prior:g}); the sweep blends networks that read none")
     return args
 
 

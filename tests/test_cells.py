@@ -206,6 +206,12 @@ def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
         ns["parse_setting"]("q_scale")
 
 
+def _cell_reading_no_ranking() -> str:
+    """A cell whose committed network reads no heuristic's ranking yet (the sweep's input;
+    adopted blends read one)."""
+    return next(c for c in CELLS if not load_network(CELLS[c].network_path).config.score_planes)
+
+
 def test_score_prior_sweep_pairs_each_weight_with_best_and_the_network(capsys, tmp_path):
     """Weight 0 is the network itself (ties it on every sequence); each weight's row merges
     into the results file; a bad list of weights is refused by name."""
@@ -213,17 +219,21 @@ def test_score_prior_sweep_pairs_each_weight_with_best_and_the_network(capsys, t
     import runpy
 
     ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
-    out_file = tmp_path / "priors.json"
-    ns["main"](["--cell", "rs_k0_b1", "--num", "2", "--priors", "0,1000", "--out", str(out_file)])
+    out_file, name = tmp_path / "priors.json", _cell_reading_no_ranking()
+    ns["main"](["--cell", name, "--num", "2", "--priors", "0,1000", "--out", str(out_file)])
     out = capsys.readouterr().out
-    assert "rs_k0_b1 prior 0:" in out and "rs_k0_b1 prior 1000:" in out
+    assert f"{name} prior 0:" in out and f"{name} prior 1000:" in out
     rows = json.loads(out_file.read_text())["rows"]
     assert [r["score_prior"] for r in rows] == [0.0, 1000.0]
     assert rows[0]["blend_minus_network"]["ties"] == 2 and rows[0]["blend"] == rows[0]["network_alone"]
     assert ns["HELD_OUT_SEED"] not in (0, 1000003)
     with pytest.raises(SystemExit):
-        ns["parse_args"](["--cell", "rs_k0_b1", "--priors", "4,lots"])
+        ns["parse_args"](["--cell", name, "--priors", "4,lots"])
     assert "--priors must be comma-separated numbers" in capsys.readouterr().err
+    reading = next(c for c in CELLS if load_network(CELLS[c].network_path).config.score_planes)
+    with pytest.raises(SystemExit):
+        ns["parse_args"](["--cell", reading, "--priors", "4"])
+    assert f"--cell {reading}: its network already reads 'best'" in capsys.readouterr().err
 
 
 def test_cell_results_keeps_a_puct_and_a_halving_search_row_per_cell(tmp_path):
@@ -385,7 +395,7 @@ def test_a_written_blend_is_the_swept_network_and_says_how_it_was_made(capsys, t
     import runpy
 
     ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
-    cell, path = CELLS["rs_k0_b1"], tmp_path / "blend.pt"
+    cell, path = CELLS[_cell_reading_no_ranking()], tmp_path / "blend.pt"
     ns["main"](["--cell", cell.name, "--priors", "4", "--write", str(path)])
     assert f"wrote {path}" in capsys.readouterr().out
     blend, swept = load_network(path), load_network(cell.network_path).with_score_planes("best", prior=4)
