@@ -420,7 +420,7 @@ def test_an_empty_out_flag_means_no_results_file(tmp_path, monkeypatch, capsys):
 
     assert doctest.testmod(cli).failed == 0
     ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
-    assert ns["parse_args"](["--cell", "rs_k0_b1", "--out", ""]).out is None
+    assert ns["parse_args"](["--cell", _cell_reading_no_ranking(), "--out", ""]).out is None
     monkeypatch.chdir(tmp_path)
     from rlpack.bench import ranking
 
