@@ -21,13 +21,10 @@ from __future__ import annotations
 import os
 
 from .items import ItemModel, SequenceTails
-from .mcts import MCTS
+from .mcts import MCTS, VALUE_FILE_LEAVES
 from .tree import Tree, empty_tree
 
 __all__ = ["ItemModel", "MCTS", "SequenceTails", "Tree", "VALUE_FILE_LEAVES", "empty_tree", "make_mcts"]
-
-#: the leaf evaluations read from a value file (``recipes/fit_value.py``)
-VALUE_FILE_LEAVES = ("utilization", "mixed")
 
 
 def make_mcts(env, simulations: int = 100, rollout_policy: str | None = "first-fit",

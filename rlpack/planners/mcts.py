@@ -78,6 +78,9 @@ from .tree import (Tree, backward, empty_tree, expand, reset_tree, root_action, 
 OBSERVATION_KEYS = ("height_map", "buffer", "action_mask", "packed_items", "packed_volume", "cursor")
 HIDDEN_KEYS = ("sequence", "buffer_index", "sequence_id")
 LEAF_EVALS = ("rollout", "value", "utilization", "mixed")
+#: the leaf evaluations that read a final-utilisation value (``recipes/fit_value.py``); their
+#: baselines hold the root's estimate, so they take no paired baseline
+VALUE_FILE_LEAVES = ("utilization", "mixed")
 
 
 class MCTS(TensorDictModuleBase):
@@ -337,7 +340,7 @@ class MCTS(TensorDictModuleBase):
         else:
             base_volume, base_first = self._baseline_torch(root, visible, hidden_from, draws)
         V = float(np.prod(self.bin_size))
-        paired = self.paired_baseline and not self.oracle and self.leaf_eval not in ("utilization", "mixed")
+        paired = self.paired_baseline and not self.oracle and self.leaf_eval not in VALUE_FILE_LEAVES
         if "episode_baseline" in td.keys():
             greedy = base_volume
             base_volume = td.get("episode_baseline").reshape(R).double().to(self.device) * (V / 10.0)
