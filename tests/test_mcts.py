@@ -297,6 +297,47 @@ def test_non_oracle_never_reads_hidden_items(backend, items):
         MCTS(env, simulations=4, oracle=True)(bare)
 
 
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_worlds_with_one_possible_future_are_copies_of_one_search(backend):
+    """With one item type every draw is the same future: W determinized worlds of S
+    simulations are W copies of the one tree (visits W times, the same values), and one
+    world is the ordinary search."""
+    env = PackingEnv(batch_size=2, bin_size=(6, 6, 6), buffer_size=1, rotations=1,
+                     generator="rs", size_range=(2, 2), seed=3)
+    td = env.step(env.rand_action(env.reset()))["next"]
+    items = ItemModel.uniform((2, 2))
+
+    def search(**kw):
+        planner = MCTS(env, item_model=items, backend=backend, seed=5, **kw)
+        return planner(td.clone()), planner.search(td.clone())[0]
+
+    (plain, plain_tree), (one, one_tree), (three, three_tree) = (
+        search(simulations=8), search(simulations=8, worlds=1), search(simulations=24, worlds=3))
+    visits = plain_tree.children_visits[:, 0]
+    assert torch.equal(one_tree.children_visits[:, 0], visits)
+    assert torch.equal(three_tree.children_visits[:, 0], 3 * visits)
+    root = torch.zeros(2, dtype=torch.long)
+    from rlpack.planners.tree import children_q
+    assert torch.allclose(children_q(three_tree, root), children_q(plain_tree, root))
+    for out in (one, three):
+        for key in ("action", "mcts_policy", "root_value", "baseline_return"):
+            assert torch.allclose(out[key], plain[key]), key
+
+
+def test_worlds_play_feasible_episodes_and_halving_takes_them():
+    env = PackingEnv(batch_size=2, bin_size=(5, 5, 5), buffer_size=2, rotations=1,
+                     generator="rs", size_range=(2, 3), seed=4)
+    for root_selection in ("puct", "halving"):
+        planner = MCTS(env, simulations=12, worlds=3, seed=1, root_selection=root_selection,
+                       backend="torch")
+        final, _ = _play(env, planner)
+        assert (final["packed_volume"] > 0).all()
+    with pytest.raises(ValueError, match="worlds must be 0 or in"):
+        MCTS(env, simulations=4, worlds=5)
+    with pytest.raises(ValueError, match="worlds must be 0 or in"):
+        MCTS(env, simulations=4, worlds=2, oracle=True)
+
+
 def test_not_worse_than_its_heuristic():
     """Seeded RS episodes, non-oracle: MCTS with first-fit rollouts vs first-fit alone.
 

@@ -34,6 +34,8 @@ sees (``height_map``, ``buffer``, ``lookahead``, ``action_mask``, counters and
 :class:`~rlpack.planners.items.ItemModel`, fresh per simulation (a simulated
 stream never ends before the bin is full: the stream's length is hidden too).
 ``oracle=True`` reads the env's hidden ``sequence``; label such results as oracle.
+``worlds=W`` instead determinizes: ``W`` trees a row, each with one draw for all its
+simulations, their roots merged (perfect-information Monte Carlo).
 
 Memory: the tree is ``[N, S+1, A]`` per children field (about 20 bytes an entry:
 N=64, S=100, b=3, k=1 is ~80 MB), allocated once and reused by later calls.
@@ -72,8 +74,8 @@ from . import kernels
 from .halving import considered_mask, halving_action, halving_select, row_schedules
 from .items import ItemModel, hidden_count, seen_volume, simulated_sequence, visible_sequence
 from .rollout import EnvModel, LogitsPolicy, make_rollout_policy, masked_logits, rollout, value_scores
-from .tree import (Tree, backward, empty_tree, expand, reset_tree, root_action, root_policy,
-                   select_action)
+from .tree import (Tree, backward, empty_tree, expand, merge_worlds, reset_tree, root_action,
+                   root_policy, select_action)
 
 OBSERVATION_KEYS = ("height_map", "buffer", "action_mask", "packed_items", "packed_volume", "cursor")
 HIDDEN_KEYS = ("sequence", "buffer_index", "sequence_id")
@@ -135,6 +137,12 @@ class MCTS(TensorDictModuleBase):
             the luck of the draw from the comparison between actions. Not with
             ``leaf_eval="utilization"`` or ``"mixed"``, whose baselines hold the root's estimate.
         rollouts_per_leaf: rollouts averaged per new leaf (torch backend).
+        worlds: non-oracle only. 0 (default): every simulation draws its own hidden items.
+            ``W >= 1``: determinized search (perfect-information Monte Carlo, Ginsberg
+            2001): ``W`` trees per decision, each searching one draw of the hidden items
+            with ``simulations // W`` simulations, so the actions of a tree are compared on
+            the same future; the trees' root visits are summed, their root values and
+            baselines averaged (:func:`~rlpack.planners.tree.merge_worlds`).
         backend: ``"auto"``, ``"numba"`` or ``"torch"``. The torch search keeps its
             states and trees on the env's device (a GPU too: no copies to the host but
             the loop-control scalars); the compiled (numba) search runs on the CPU.
@@ -172,6 +180,7 @@ class MCTS(TensorDictModuleBase):
         temperature: float = 0.0,
         paired_baseline: bool = True,
         rollouts_per_leaf: int = 1,
+        worlds: int = 0,
         backend: str = "auto",
         seed: int = 0,
         logits_key: str = "logits",
@@ -201,6 +210,9 @@ class MCTS(TensorDictModuleBase):
             raise ValueError(f"dirichlet_fraction must be in [0, 1], got {dirichlet_fraction!r}")
         if int(rollouts_per_leaf) < 1:
             raise ValueError(f"rollouts_per_leaf must be >= 1, got {rollouts_per_leaf!r}")
+        if int(worlds) < 0 or int(worlds) > int(simulations) or (int(worlds) and oracle):
+            raise ValueError(f"worlds must be 0 or in [1, simulations={simulations}], and 0 with "
+                             f"oracle=True (an oracle sees the one true future); got {worlds!r}")
         if root_selection not in ("puct", "halving"):
             raise ValueError(f"root_selection must be 'puct' or 'halving', got {root_selection!r}")
         if int(considered_actions) < 1 or not float(q_scale) >= 0:
@@ -218,6 +230,9 @@ class MCTS(TensorDictModuleBase):
         self.rules = env.rules
         self.num_actions = int(env.num_actions)
         self.simulations = int(simulations)
+        self.worlds = int(worlds)
+        #: simulations of one tree: all of them, or a world's share
+        self.tree_simulations = self.simulations // self.worlds if self.worlds else self.simulations
         self.leaf_eval = leaf_eval
         self.leaf_mix = float(leaf_mix)
         self.oracle = bool(oracle)
@@ -331,6 +346,8 @@ class MCTS(TensorDictModuleBase):
 
         The tree's memory is reused by the next call of this planner (copy it to keep it).
         """
+        if self.worlds:  # each row's W worlds are W consecutive rows of the search
+            td = td[torch.arange(td.shape[0]).repeat_interleave(self.worlds)]
         root = self._root_state(td)
         visible, hidden_from, draws = self._streams(td, root)
         R = root.shape[0]
@@ -340,7 +357,8 @@ class MCTS(TensorDictModuleBase):
         else:
             base_volume, base_first = self._baseline_torch(root, visible, hidden_from, draws)
         V = float(np.prod(self.bin_size))
-        paired = self.paired_baseline and not self.oracle and self.leaf_eval not in VALUE_FILE_LEAVES
+        paired = (self.paired_baseline and not self.oracle and not self.worlds
+                  and self.leaf_eval not in VALUE_FILE_LEAVES)  # a world's baseline is already on its draw
         if "episode_baseline" in td.keys():
             greedy = base_volume
             base_volume = td.get("episode_baseline").reshape(R).double().to(self.device) * (V / 10.0)
@@ -351,7 +369,10 @@ class MCTS(TensorDictModuleBase):
         paired_volume = search(tree, root, visible, hidden_from, draws, base_volume,
                                base_first if paired else None)
         if paired:  # report the baseline's mean return over the simulations' streams
-            base_volume = (base_volume + paired_volume) / (self.simulations + 1)
+            base_volume = (base_volume + paired_volume) / (self.tree_simulations + 1)
+        if self.worlds:
+            tree = merge_worlds(tree, self.worlds)
+            base_volume = base_volume.reshape(-1, self.worlds).mean(-1)
         return tree, base_volume
 
     def _considered(self, tree: Tree, root_mask: Tensor) -> Tensor:
@@ -365,7 +386,7 @@ class MCTS(TensorDictModuleBase):
         """An empty tree for ``rows`` trees, reusing the last one's memory when it fits."""
         tree = self._workspace
         if tree is None or tree.node_visits.shape[0] != rows:
-            tree = empty_tree(rows, self.simulations, self.num_actions, self.device)
+            tree = empty_tree(rows, self.tree_simulations, self.num_actions, self.device)
             self._workspace = tree
             return tree
         return reset_tree(tree)
@@ -397,7 +418,7 @@ class MCTS(TensorDictModuleBase):
         if self.oracle:
             visible = root.get("sequence").long()
             hidden_from = torch.full((R,), visible.shape[1], dtype=torch.long, device=self.device)
-            draws = torch.full((R, self.simulations + 1, 0), -1, dtype=torch.int16, device=self.device)
+            draws = torch.full((R, self.tree_simulations + 1, 0), -1, dtype=torch.int16, device=self.device)
             self._stream_length = visible.shape[1]
             return visible, hidden_from, draws
         hidden_from = cursor + self.lookahead
@@ -405,8 +426,10 @@ class MCTS(TensorDictModuleBase):
         visible = visible_sequence(root.get("lookahead") if self.lookahead else None, cursor, length)
         M = hidden_count(self.bin_size, root.get("packed_volume"), self.item_model,
                          extra=self.buffer_size)
-        draws = self.item_model.sample_hidden((R, self.simulations + 1, M), seen_volume(root),
-                                              generator=self.generator)
+        draws = self.item_model.sample_hidden((R, 1 if self.worlds else self.tree_simulations + 1, M),
+                                              seen_volume(root), generator=self.generator)
+        if self.worlds:  # one draw a tree: its baseline and every simulation play the same future
+            draws = draws.expand(R, self.tree_simulations + 1, M)
         self._stream_length = max(visible.shape[1], length + M)  # the same for every simulation
         return visible, hidden_from, draws.to(self.device)
 
@@ -467,8 +490,8 @@ class MCTS(TensorDictModuleBase):
         halving = self.root_selection == "halving"
         if halving:
             considered = self._considered(tree, root.get("action_mask"))
-            schedule = row_schedules(considered.sum(-1), self.simulations)
-        for s in range(self.simulations):
+            schedule = row_schedules(considered.sum(-1), self.tree_simulations)
+        for s in range(self.tree_simulations):
             state = oracle_stream.clone(False) if self.oracle else self._stream_td(
                 root, visible, hidden_from, draws, s + 1)
             if root_first is not None:  # the baseline on this simulation's stream
@@ -581,6 +604,7 @@ class MCTS(TensorDictModuleBase):
 
     def extra_repr(self) -> str:
         mix = f", leaf_mix={self.leaf_mix:g}" if self.leaf_eval == "mixed" else ""
-        return (f"simulations={self.simulations}, oracle={self.oracle}, backend={self.backend!r}, "
+        worlds = f", worlds={self.worlds}" if self.worlds else ""
+        return (f"simulations={self.simulations}{worlds}, oracle={self.oracle}, backend={self.backend!r}, "
                 f"rollout={self.rollout_name or type(self.rollout_policy).__name__}, "
                 f"leaf_eval={self.leaf_eval!r}{mix}, c_puct={self.c_puct}, root={self.root_selection!r}")

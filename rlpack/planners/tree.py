@@ -188,3 +188,41 @@ def root_action(tree: Tree, temperature: float = 0.0, generator: torch.Generator
     best = visits == visits.amax(-1, keepdim=True)
     q = torch.where(best, q, float("-inf"))
     return q.argmax(-1)
+
+
+def merge_worlds(tree: Tree, worlds: int) -> Tree:
+    """One root-level tree per group of ``worlds`` consecutive rows (a determinized search's
+    trees of one decision): root visits summed, each root action's value the visit-weighted
+    mean of its values, the prior and the root's value averaged. Its node ``a + 1`` is root
+    action ``a``'s child; nothing below the root is kept.
+
+    Examples:
+        >>> tree = empty_tree(2, 1, 2)
+        >>> for row, (action, value) in enumerate([(0, 0.5), (1, -0.25)]):
+        ...     tree.children_index[row, 0, action] = 1
+        ...     tree.children_visits[row, 0, action] = 1
+        ...     tree.node_values[row, 1] = value
+        >>> merged = merge_worlds(tree, 2)
+        >>> merged.children_visits[:, 0].tolist(), children_q(merged, torch.zeros(1, dtype=torch.long)).tolist()
+        ([[1, 1]], [[0.5, -0.25]])
+    """
+    W = int(worlds)
+    if W < 1 or tree.node_visits.shape[0] % W:
+        raise ValueError(f"worlds must divide the tree's {tree.node_visits.shape[0]} rows, got {worlds!r}")
+    N, A, dev = tree.node_visits.shape[0] // W, tree.num_actions, tree.node_visits.device
+    root = torch.zeros(N * W, dtype=torch.long, device=dev)
+    visits = tree.children_visits[:, 0].long()  # [N*W, A]
+    q_sum = (children_q(tree, root) * visits).reshape(N, W, A).sum(1)
+    visits = visits.reshape(N, W, A).sum(1)
+    merged = empty_tree(N, A, A, dev)
+    actions = torch.arange(A, device=dev)
+    merged.node_visits[:, 0] = 1 + visits.sum(-1)
+    merged.node_values[:, 0] = tree.node_values[:, 0].reshape(N, W).mean(-1)
+    merged.node_visits[:, 1:] = visits
+    merged.node_values[:, 1:] = q_sum / visits.clamp(min=1)
+    merged.parents[:, 1:] = torch.where(visits > 0, 0, -1)
+    merged.action_from_parent[:, 1:] = torch.where(visits > 0, actions, -1)
+    merged.children_index[:, 0] = torch.where(visits > 0, actions + 1, -1).to(torch.int32)
+    merged.children_prior[:, 0] = tree.children_prior[:, 0].reshape(N, W, A).mean(1)
+    merged.children_visits[:, 0] = visits.to(torch.int32)
+    return merged
