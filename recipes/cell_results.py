@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import fcntl
 import hashlib
 import json
 import pathlib
@@ -52,7 +51,7 @@ import sys
 
 from rlpack.algorithms.alphabpp import AlphaBPPConfig
 from rlpack.algorithms.cells import CELLS, Cell, cell_config
-from rlpack.atomic import write_json
+from rlpack.atomic import locked, write_json
 from rlpack.data import make_sequences
 from rlpack.distributed import evaluate_split
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads, versions
@@ -490,8 +489,7 @@ def record(out: dict, command: str) -> None:
     processes may score cells side by side)."""
     cell = CELLS[out["cell"]]
     fresh = [k for k, _, _ in search_kinds() if k in out]  # searched by this run
-    with open(ROWS.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with locked(ROWS):
         rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
             "title": "rlpack trained networks per cell (measured)", "description": DESCRIPTION,
             "rows": []}

@@ -94,3 +94,25 @@ def torch_save(obj: Any, path: str | os.PathLike) -> None:
 
     with atomic_open(path, "wb") as f:
         torch.save(obj, f)
+
+
+@contextlib.contextmanager
+def locked(path: str | os.PathLike) -> Iterator[None]:
+    """Hold an exclusive lock on ``PATH.lock`` (POSIX ``flock``) for a read-merge-write of
+    ``path``, so processes merging into one results file side by side lose no rows.
+
+    Examples:
+        >>> import tempfile, os
+        >>> path = os.path.join(tempfile.mkdtemp(), "rows.json")
+        >>> with locked(path):
+        ...     write_json(path, {"rows": []})
+        >>> os.path.exists(path + ".lock")
+        True
+    """
+    import fcntl  # POSIX only: the rest of this module also works on Windows
+
+    lock_path = pathlib.Path(path).with_name(pathlib.Path(path).name + ".lock")
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield

@@ -193,6 +193,21 @@ def test_atomic_files_get_the_usual_mode(tmp_path):
     assert (tmp_path / "r.json").stat().st_mode & 0o777 == 0o666 & ~mask
 
 
+def test_merges_under_the_lock_lose_no_rows(tmp_path):
+    """Processes merging rows into one results file side by side (each read-merge-write
+    under ``locked``) keep every row."""
+    path = tmp_path / "rows.json"
+    merge = ("import json, os, sys, time; from rlpack.atomic import locked, write_json\n"
+             "for i in range(5):\n"
+             "    with locked(sys.argv[1]):\n"
+             "        rows = json.load(open(sys.argv[1]))['rows'] if os.path.exists(sys.argv[1]) else []\n"
+             "        time.sleep(0.01)  # widen the window a lost update needs\n"
+             "        write_json(sys.argv[1], {'rows': rows + [sys.argv[2] + str(i)]})\n")
+    procs = [subprocess.Popen([sys.executable, "-c", merge, str(path), name]) for name in "abc"]
+    assert all(p.wait(timeout=120) == 0 for p in procs)
+    assert sorted(json.loads(path.read_text())["rows"]) == sorted(f"{n}{i}" for n in "abc" for i in range(5))
+
+
 def _cfg(tmp_path, **kwargs) -> _Cfg:
     base = dict(run_dir=str(tmp_path / "run"), iterations=4, checkpoint_every=2, eval_every=0,
                 wandb="disabled", progress=False)
