@@ -203,7 +203,8 @@ def merge_worlds(tree: Tree, worlds: int) -> Tree:
         ...     tree.children_visits[row, 0, action] = 1
         ...     tree.node_values[row, 1] = value
         >>> merged = merge_worlds(tree, 2)
-        >>> merged.children_visits[:, 0].tolist(), children_q(merged, torch.zeros(1, dtype=torch.long)).tolist()
+        >>> root = torch.zeros(1, dtype=torch.long)
+        >>> merged.children_visits[:, 0].tolist(), children_q(merged, root).tolist()
         ([[1, 1]], [[0.5, -0.25]])
     """
     W = int(worlds)
