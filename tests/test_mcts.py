@@ -15,8 +15,8 @@ from rlpack.envs import PackingEnv
 from rlpack.planners import MCTS, ItemModel, make_mcts
 from rlpack.planners.items import (SequenceTails, hidden_count, seen_volume, simulated_sequence,
                                    visible_sequence)
-from rlpack.planners.tree import (backward, empty_tree, expand, puct_scores, reset_tree, root_action,
-                                  root_policy, select_action)
+from rlpack.planners.tree import (backward, children_q, empty_tree, expand, puct_scores, reset_tree,
+                                  root_action, root_policy, select_action)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -317,7 +317,6 @@ def test_worlds_with_one_possible_future_are_copies_of_one_search(backend):
     assert torch.equal(one_tree.children_visits[:, 0], visits)
     assert torch.equal(three_tree.children_visits[:, 0], 3 * visits)
     root = torch.zeros(2, dtype=torch.long)
-    from rlpack.planners.tree import children_q
     assert torch.allclose(children_q(three_tree, root), children_q(plain_tree, root))
     for out in (one, three):
         for key in ("action", "mcts_policy", "root_value", "baseline_return"):
