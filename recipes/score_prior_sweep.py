@@ -12,6 +12,9 @@ It prints a line per weight and merges them into ``--out`` (default
 ``docs/studies/score_prior_sweep.json``, keyed by cell, weight, sequences and network).
 The weight a run starts from (``train.py --net-score-prior``) is chosen here.
 
+``--network FILE`` sweeps another network file of the cell (a run's ``network_best.pt``,
+a file under ``docs/results/networks/history/``) in place of the committed one.
+
 ``--write FILE`` (one weight) writes that blend as a network file instead of playing
 it: the committed network's record travels with it as ``earlier`` (its stages, minutes,
 frames), its ``config`` names the start (``init_network``) and the weight, and its
@@ -34,7 +37,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling 
 from cell_results import CELLS, cell_env, file_digest  # noqa: E402
 
 from rlpack.algorithms.common import network_record  # noqa: E402
-from rlpack.atomic import write_json  # noqa: E402
+from rlpack.atomic import locked, write_json  # noqa: E402
 from rlpack.cli import optional_path  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
 from rlpack.models import load_network, save_checkpoint  # noqa: E402
@@ -50,6 +53,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--num", type=int, default=300, help="generated sequences")
     p.add_argument("--seed", type=int, default=HELD_OUT_SEED)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--network", type=pathlib.Path, default=None, metavar="FILE",
+                   help="the network to blend (default: the cell's committed network)")
     p.add_argument("--out", type=optional_path, default=OUT, help="results file ('' = none)")
     p.add_argument("--write", type=pathlib.Path, default=None, metavar="FILE",
                    help="write the blend of the one weight in --priors to FILE, play nothing")
@@ -60,10 +65,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--priors must be comma-separated numbers, got {args.priors!r}")
     if args.write is not None and len(args.priors) != 1:
         p.error(f"--write takes one weight in --priors, got {len(args.priors)}")
-    reads = load_network(CELLS[args.cell].network_path).config
-    if reads.score_planes:
-        p.error(f"--cell {args.cell}: its network already reads {reads.score_planes!r}'s ranking "
-                f"(score_prior {reads.score_prior:g}); the sweep blends networks that read none")
+    cell = CELLS[args.cell]
+    args.network = cell.network_path if args.network is None else args.network
+    if not args.network.is_file():
+        p.error(f"--network {args.network}: no such file")
+    net = load_network(args.network)
+    shape = (net.shape.bin_size, net.shape.rotations, net.shape.buffer_size)
+    if shape[1:] != (cell.rotations, cell.buffer_size):
+        p.error(f"--network {args.network} is for bin {shape[0]}, k={shape[1]}, b={shape[2]}; "
+                f"--cell {cell.name} is k={cell.rotations}, b={cell.buffer_size}")
+    if net.config.score_planes:
+        p.error(f"--network {args.network} already reads {net.config.score_planes!r}'s ranking "
+                f"(score_prior {net.config.score_prior:g}); the sweep blends networks that read none")
     return args
 
 
@@ -85,23 +98,24 @@ def _line(d: dict) -> str:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     set_threads(args.threads)
-    cell = CELLS[args.cell]
+    cell, network = CELLS[args.cell], args.network
     if args.write is not None:
         command = (f"python recipes/score_prior_sweep.py --cell {cell.name} --priors {args.priors[0]:g} "
-                   f"--write {args.write}")
-        print(f"wrote {write_blend(cell.network_path, args.priors[0], args.write, command)}")
+                   + ("" if network == cell.network_path else f"--network {network} ")
+                   + f"--write {args.write}")
+        print(f"wrote {write_blend(network, args.priors[0], args.write, command)}")
         return
     env = cell_env(cell)
     data = load_dataset(cell.data, 0, args.num, seed=args.seed)
     best = evaluate("best", data, **env)
-    alone = evaluate("network", data, policy_kwargs={"checkpoint": str(cell.network_path)}, **env)
+    alone = evaluate("network", data, policy_kwargs={"checkpoint": str(network)}, **env)
     print(f"{cell.name}: best {100 * best.summary()['mean']['utilization']:.2f}%, network "
           f"{100 * alone.summary()['mean']['utilization']:.2f}%", flush=True)
-    digest = file_digest(cell.network_path)
+    digest = file_digest(network)
     with tempfile.TemporaryDirectory() as tmp:
         for prior in args.priors:
             path = pathlib.Path(tmp) / f"prior_{prior}.pt"
-            write_blend(cell.network_path, prior, path)
+            write_blend(network, prior, path)
             blend = evaluate("network", data, policy_kwargs={"checkpoint": str(path)}, **env)
             vs_best, vs_net = paired_difference(blend, best), paired_difference(blend, alone)
             print(f"{cell.name} prior {prior:g}: {100 * blend.summary()['mean']['utilization']:.2f}%, "
@@ -109,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
             if args.out is not None:
                 record(args.out, {"cell": cell.name, "score_prior": prior,
                                   "sequences": f"{args.num} generated {cell.data}, seed {args.seed}",
-                                  "network": str(cell.network_path), "network_sha256": digest,
+                                  "network": str(network), "network_sha256": digest,
                                   "best": best.summary()["mean"]["utilization"],
                                   "network_alone": alone.summary()["mean"]["utilization"],
                                   "blend": blend.summary()["mean"]["utilization"],
@@ -118,12 +132,13 @@ def main(argv: list[str] | None = None) -> None:
 
 def record(path: pathlib.Path, row: dict) -> None:
     """Merge ``row`` into the results file (same cell, weight, sequences and network replace)."""
-    doc = json.loads(path.read_text()) if path.exists() else {
-        "description": "recipes/score_prior_sweep.py: a committed network plus best's ranking "
-                       "times a weight, greedy, on held-out generated sequences", "rows": []}
-    key = ("cell", "score_prior", "sequences", "network", "network_sha256")
-    doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
-    write_json(path, doc)
+    with locked(path):
+        doc = json.loads(path.read_text()) if path.exists() else {
+            "description": "recipes/score_prior_sweep.py: a committed network plus best's ranking "
+                           "times a weight, greedy, on held-out generated sequences", "rows": []}
+        key = ("cell", "score_prior", "sequences", "network", "network_sha256")
+        doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
+        write_json(path, doc)
 
 
 if __name__ == "__main__":

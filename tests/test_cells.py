@@ -206,10 +206,16 @@ def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
         ns["parse_setting"]("q_scale")
 
 
-def _cell_reading_no_ranking() -> str:
-    """A cell whose committed network reads no heuristic's ranking yet (the sweep's input;
-    adopted blends read one)."""
-    return next(c for c in CELLS if not load_network(CELLS[c].network_path).config.score_planes)
+def _network_reading_no_ranking(tmp_path, name: str = "cut1_k0_b1"):
+    """A cell and a small network file of its shape that reads no heuristic's ranking (the
+    sweep's input), recorded as an RL run; the committed networks may all read one."""
+    from rlpack.models import EnvShape, PackingNet, save_checkpoint
+
+    cell = CELLS[name]
+    shape = EnvShape((10, 10, 10), buffer_size=cell.buffer_size, rotations=cell.rotations)
+    path = save_checkpoint(tmp_path / "plain.pt", PackingNet(shape, "tiny"), algorithm="alphabpp",
+                           frames=12, train_seconds=3.5, config={"rl_iterations": 10})
+    return cell, path
 
 
 def test_score_prior_sweep_pairs_each_weight_with_best_and_the_network(capsys, tmp_path):
@@ -219,21 +225,30 @@ def test_score_prior_sweep_pairs_each_weight_with_best_and_the_network(capsys, t
     import runpy
 
     ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
-    out_file, name = tmp_path / "priors.json", _cell_reading_no_ranking()
-    ns["main"](["--cell", name, "--num", "2", "--priors", "0,1000", "--out", str(out_file)])
+    cell, plain = _network_reading_no_ranking(tmp_path)
+    out_file, name = tmp_path / "priors.json", cell.name
+    ns["main"](["--cell", name, "--network", str(plain), "--num", "2", "--priors", "0,1000",
+                "--out", str(out_file)])
     out = capsys.readouterr().out
     assert f"{name} prior 0:" in out and f"{name} prior 1000:" in out
     rows = json.loads(out_file.read_text())["rows"]
     assert [r["score_prior"] for r in rows] == [0.0, 1000.0]
     assert rows[0]["blend_minus_network"]["ties"] == 2 and rows[0]["blend"] == rows[0]["network_alone"]
+    assert rows[0]["network"] == str(plain)
     assert ns["HELD_OUT_SEED"] not in (0, 1000003)
     with pytest.raises(SystemExit):
-        ns["parse_args"](["--cell", name, "--priors", "4,lots"])
+        ns["parse_args"](["--cell", name, "--network", str(plain), "--priors", "4,lots"])
     assert "--priors must be comma-separated numbers" in capsys.readouterr().err
     reading = next(c for c in CELLS if load_network(CELLS[c].network_path).config.score_planes)
     with pytest.raises(SystemExit):
         ns["parse_args"](["--cell", reading, "--priors", "4"])
-    assert f"--cell {reading}: its network already reads 'best'" in capsys.readouterr().err
+    assert f"--network {CELLS[reading].network_path} already reads 'best'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # another cell's shape
+        ns["parse_args"](["--cell", "cut1_k0_b3", "--network", str(plain)])
+    assert "is for bin (10, 10, 10), k=0, b=1; --cell cut1_k0_b3 is k=0, b=3" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        ns["parse_args"](["--cell", name, "--network", str(tmp_path / "nowhere.pt")])
+    assert "nowhere.pt: no such file" in capsys.readouterr().err
 
 
 def test_cell_results_keeps_a_puct_and_a_halving_search_row_per_cell(tmp_path):
@@ -395,18 +410,19 @@ def test_a_written_blend_is_the_swept_network_and_says_how_it_was_made(capsys, t
     import runpy
 
     ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
-    cell, path = CELLS[_cell_reading_no_ranking()], tmp_path / "blend.pt"
-    ns["main"](["--cell", cell.name, "--priors", "4", "--write", str(path)])
+    (cell, plain), path = _network_reading_no_ranking(tmp_path), tmp_path / "blend.pt"
+    ns["main"](["--cell", cell.name, "--network", str(plain), "--priors", "4", "--write", str(path)])
     assert f"wrote {path}" in capsys.readouterr().out
-    blend, swept = load_network(path), load_network(cell.network_path).with_score_planes("best", prior=4)
+    blend, swept = load_network(path), load_network(plain).with_score_planes("best", prior=4)
     assert blend.config == swept.config
     assert all(torch.equal(a, b) for a, b in zip(blend.state_dict().values(), swept.state_dict().values()))
     summary = _cell_results()["record_summary"](cell, torch.load(path, weights_only=False))
-    assert summary["command"].startswith(f"python recipes/score_prior_sweep.py --cell {cell.name} --priors 4")
-    assert summary["init_network"] == str(cell.network_path) and summary["frames"] == 0
+    assert summary["command"] == (f"python recipes/score_prior_sweep.py --cell {cell.name} --priors 4 "
+                                  f"--network {plain} --write {path}")
+    assert summary["init_network"] == str(plain) and summary["frames"] == 0
     assert summary["earlier"]["rl_stage"] and "4 x it on the logits" in summary["reads"]
     with pytest.raises(SystemExit):
-        ns["parse_args"](["--cell", cell.name, "--priors", "4,8", "--write", str(path)])
+        ns["parse_args"](["--cell", cell.name, "--network", str(plain), "--priors", "4,8", "--write", str(path)])
     assert "--write takes one weight" in capsys.readouterr().err
 
 
@@ -420,9 +436,12 @@ def test_an_empty_out_flag_means_no_results_file(tmp_path, monkeypatch, capsys):
 
     assert doctest.testmod(cli).failed == 0
     ns = runpy.run_path(str(ROOT / "recipes" / "score_prior_sweep.py"), run_name="recipe")
-    assert ns["parse_args"](["--cell", _cell_reading_no_ranking(), "--out", ""]).out is None
-    monkeypatch.chdir(tmp_path)
+    (tmp_path / "net").mkdir()
+    cell, plain = _network_reading_no_ranking(tmp_path / "net")
+    assert ns["parse_args"](["--cell", cell.name, "--network", str(plain), "--out", ""]).out is None
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")
     from rlpack.bench import ranking
 
     ranking.main(["--quick", "--skip-search", "--out", ""])
-    assert "wrote" not in capsys.readouterr().out and not list(tmp_path.iterdir())
+    assert "wrote" not in capsys.readouterr().out and not list((tmp_path / "cwd").iterdir())
