@@ -70,10 +70,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if not args.network.is_file():
         p.error(f"--network {args.network}: no such file")
     net = load_network(args.network)
-    shape = (net.shape.bin_size, net.shape.rotations, net.shape.buffer_size)
-    if shape[1:] != (cell.rotations, cell.buffer_size):
-        p.error(f"--network {args.network} is for bin {shape[0]}, k={shape[1]}, b={shape[2]}; "
-                f"--cell {cell.name} is k={cell.rotations}, b={cell.buffer_size}")
+    env, shape = cell_env(cell), net.shape
+    fits = (shape.bin_size, shape.rotations, shape.buffer_size) == (env["bin_size"], cell.rotations,
+                                                                   cell.buffer_size)
+    if not fits:
+        p.error(f"--network {args.network} is for bin {shape.bin_size}, k={shape.rotations}, "
+                f"b={shape.buffer_size}; --cell {cell.name} is bin {env['bin_size']}, "
+                f"k={cell.rotations}, b={cell.buffer_size}")
     if net.config.score_planes:
         p.error(f"--network {args.network} already reads {net.config.score_planes!r}'s ranking "
                 f"(score_prior {net.config.score_prior:g}); the sweep blends networks that read none")

@@ -245,7 +245,8 @@ def test_score_prior_sweep_pairs_each_weight_with_best_and_the_network(capsys, t
     assert f"--network {CELLS[reading].network_path} already reads 'best'" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # another cell's shape
         ns["parse_args"](["--cell", "cut1_k0_b3", "--network", str(plain)])
-    assert "is for bin (10, 10, 10), k=0, b=1; --cell cut1_k0_b3 is k=0, b=3" in capsys.readouterr().err
+    assert "is for bin (10, 10, 10), k=0, b=1; --cell cut1_k0_b3 is bin (10, 10, 10), k=0, b=3" \
+        in capsys.readouterr().err
     with pytest.raises(SystemExit):
         ns["parse_args"](["--cell", name, "--network", str(tmp_path / "nowhere.pt")])
     assert "nowhere.pt: no such file" in capsys.readouterr().err
@@ -422,7 +423,8 @@ def test_a_written_blend_is_the_swept_network_and_says_how_it_was_made(capsys, t
     assert summary["init_network"] == str(plain) and summary["frames"] == 0
     assert summary["earlier"]["rl_stage"] and "4 x it on the logits" in summary["reads"]
     with pytest.raises(SystemExit):
-        ns["parse_args"](["--cell", cell.name, "--network", str(plain), "--priors", "4,8", "--write", str(path)])
+        ns["parse_args"](["--cell", cell.name, "--network", str(plain), "--priors", "4,8",
+                          "--write", str(path)])
     assert "--write takes one weight" in capsys.readouterr().err
 
 
