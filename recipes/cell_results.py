@@ -119,8 +119,9 @@ VALUE_HALVING_LABEL = ("Non-oracle MCTS with value leaves and sequential halving
 #: item model -> the words of its row labels; each (root selection, item model) has its own row
 ITEM_MODELS = {"training": "the data set's training frequencies", "uniform": "uniform types",
                "tails": "the tails of the data set's training sequences"}
-#: run-control fields that still decide which weights a run exports: kept in its command
-EXPORTED = frozenset({"rl_average"})
+#: fields a resume may change that still decide what a run makes (which weights it exports,
+#: the RL step it takes): kept in its command
+KEPT_IN_COMMAND = frozenset({"rl_average", "rl_lr", "rl_lr_step", "rl_lr_gamma"})
 ITEM_SEQUENCES = 1000  # generated training sequences (seed 0) the item models are made of
 
 
@@ -283,7 +284,7 @@ def _command(cell: Cell, cfg: dict) -> str:
     base = {**dataclasses.asdict(AlphaBPPConfig()), **cell_config(cell.name)}
     flags = []
     for key, value in cfg.items():
-        if key in MAY_CHANGE_ON_RESUME - EXPORTED or key not in base or base[key] == value or (
+        if key in MAY_CHANGE_ON_RESUME - KEPT_IN_COMMAND or key not in base or base[key] == value or (
                 isinstance(value, list) and tuple(value) == tuple(base[key])):
             continue
         flag = "--" + key.replace("_", "-")

@@ -127,10 +127,12 @@ def test_cell_results_names_alphabpp_only_after_the_search_loop_and_rebuilds_the
     assert recipe["_command"](CELLS["cut1_k0_b1"], cfg) == (
         "python recipes/train.py --algo alphabpp --config recipes/configs/cells/cut1_k0_b1.yaml "
         "--pretrain-teacher '' --lr 0.0002 --rl-iterations 0 --init-network a.pt --run-dir runs/x")
-    # run control stays out of the command, except what decides the exported weights
-    cfg.update(eval_every=7, rl_average=0.99)
-    assert recipe["_command"](CELLS["cut1_k0_b1"], cfg).endswith(
-        "--init-network a.pt --rl-average 0.99 --run-dir runs/x")
+    # run control stays out of the command, except what decides the exported weights and the RL step
+    cfg.update(eval_every=7, threads=2, rl_average=0.99, rl_lr=1e-5)
+    assert recipe["_command"](CELLS["cut1_k0_b1"], cfg) == (
+        "python recipes/train.py --algo alphabpp --config recipes/configs/cells/cut1_k0_b1.yaml "
+        "--pretrain-teacher '' --lr 0.0002 --rl-iterations 0 --rl-lr 1e-05 --init-network a.pt "
+        "--rl-average 0.99 --run-dir runs/x")
 
 
 def test_cell_results_counts_a_snapshots_training_up_to_its_own_frames(tmp_path):
