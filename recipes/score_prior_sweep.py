@@ -40,7 +40,9 @@ from rlpack.algorithms.common import network_record  # noqa: E402
 from rlpack.atomic import locked, write_json  # noqa: E402
 from rlpack.cli import optional_path  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
+from rlpack.envs import PackingEnv  # noqa: E402
 from rlpack.models import load_network, save_checkpoint  # noqa: E402
+from rlpack.models.checkpoint import check_network_fits  # noqa: E402
 
 HELD_OUT_SEED = 424242  # recipes/search_sweep.py's
 OUT = pathlib.Path("docs/studies/score_prior_sweep.json")
@@ -70,13 +72,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if not args.network.is_file():
         p.error(f"--network {args.network}: no such file")
     net = load_network(args.network)
-    env, shape = cell_env(cell), net.shape
-    fits = (shape.bin_size, shape.rotations, shape.buffer_size) == (env["bin_size"], cell.rotations,
-                                                                   cell.buffer_size)
-    if not fits:
-        p.error(f"--network {args.network} is for bin {shape.bin_size}, k={shape.rotations}, "
-                f"b={shape.buffer_size}; --cell {cell.name} is bin {env['bin_size']}, "
-                f"k={cell.rotations}, b={cell.buffer_size}")
+    try:
+        check_network_fits(net.shape, PackingEnv(**cell_env(cell)), args.network)
+    except ValueError as e:
+        p.error(f"--network for --cell {cell.name}: {e}")
     if net.config.score_planes:
         p.error(f"--network {args.network} already reads {net.config.score_planes!r}'s ranking "
                 f"(score_prior {net.config.score_prior:g}); the sweep blends networks that read none")

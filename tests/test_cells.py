@@ -247,8 +247,8 @@ def test_score_prior_sweep_pairs_each_weight_with_best_and_the_network(capsys, t
     assert f"--network {CELLS[reading].network_path} already reads 'best'" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # another cell's shape
         ns["parse_args"](["--cell", "cut1_k0_b3", "--network", str(plain)])
-    assert "is for bin (10, 10, 10), k=0, b=1; --cell cut1_k0_b3 is bin (10, 10, 10), k=0, b=3" \
-        in capsys.readouterr().err
+    assert "--network for --cell cut1_k0_b3: checkpoint" in (err := capsys.readouterr().err)
+    assert "is for buffer_size=1, the env has buffer_size=3" in err
     with pytest.raises(SystemExit):
         ns["parse_args"](["--cell", name, "--network", str(tmp_path / "nowhere.pt")])
     assert "nowhere.pt: no such file" in capsys.readouterr().err
