@@ -388,12 +388,13 @@ def search_kwargs(cell: Cell, network_path: pathlib.Path, simulations: int, item
 def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                network_path: pathlib.Path | None = None,
                items: str = "training", root_selection: str = "puct", workers: int = 1,
-               leaf_eval: str = "rollout") -> dict:
+               leaf_eval: str = "rollout", search_further: bool = False) -> dict:
     """Network alone (test + further, paired with ``best`` and, when it continued from
     another network, with that one) and, optionally, under search (``root_selection``:
     a key of :data:`SEARCHES`, ``leaf_eval`` one of :data:`LEAVES`; its sequences split
     across ``workers`` Ray processes, :func:`rlpack.distributed.evaluate_split`, when more
-    than one)."""
+    than one) on the test sequences and, with ``search_further``, on the further ones too
+    (the tables' row stays the test one; the further figures go to the study file)."""
     network_path = network_path or cell.network_path
     env = cell_env(cell)
     net = {"checkpoint": str(network_path)}
@@ -405,6 +406,7 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                                 _file_digest_or(start) if training.get("init_network") else None)
     out: dict = {"cell": cell.name, "network": str(network_path), "network_sha256": digest,
                  "training": training, "committed": network_path == cell.network_path}
+    alones = {}  # part -> (the network alone, its sequences)
     for part, (first, num) in (("test", TEST), ("further", FURTHER)):
         data = load_dataset(f"zhao:{cell.data}", first, num)
         alone = evaluate("network", data, policy_kwargs=net, **env)
@@ -421,8 +423,7 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
             out[part]["start"] = _cell_stats(before)
             out[part]["network_minus_start"] = paired_difference(alone, before)
             line += f"; vs its start {out[part]['network_minus_start']['mean'] * 100:+.2f}"
-        if part == "test":
-            test_alone, test_data = alone, data
+        alones[part] = (alone, data)
         print(line, flush=True)
     if simulations:
         key = search_key(root_selection, items, leaf_eval)
@@ -434,10 +435,21 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                       **({"leaf_mix": LEAF_MIX} if leaf_eval == "mixed" else {})}
         kwargs = search_kwargs(cell, network_path, simulations, item_model(cell, items), **setting,
                                **leaves)
+        test_alone, test_data = alones["test"]
         search = evaluate_split("mcts", test_data, workers, policy_kwargs=kwargs, **env)
         out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
                     "setting": setting, "result": _cell_stats(search),
                     "search_minus_network": paired_difference(search, test_alone)}
+        if search_further:
+            further_alone, further_data = alones["further"]
+            further = evaluate_split("mcts", further_data, workers, policy_kwargs=kwargs, **env)
+            out[key]["further"] = {"sequences": out["further"]["sequences"],
+                                   "result": _cell_stats(further),
+                                   "search_minus_network": paired_difference(further, further_alone)}
+            d = out[key]["further"]["search_minus_network"]
+            print(f"{cell.name}  search ({root_selection}) on {out['further']['sequences']}: "
+                  f"{further.summary()['mean']['utilization']:.4f} paired vs network "
+                  f"{d['mean'] * 100:+.2f} ± {d['stderr'] * 100:.2f}", flush=True)
         if leaves:
             out[key].update(leaf_eval=leaf_eval, value_network=str(values),
                             value_sha256=file_digest(values),
@@ -557,6 +569,9 @@ def main(argv: list[str] | None = None) -> None:
                         "network (VALUE_DIR/CELL.pt, recipes/fit_value.py), or both mixed (LEAF_MIX)")
     p.add_argument("--network", type=pathlib.Path, default=None,
                    help="score this network file in the cell's place (one --cells only)")
+    p.add_argument("--search-further", action="store_true",
+                   help="also run the search on the further sequences (FURTHER), paired with the "
+                        "network there (study file only; the tables' row is the test sequences')")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--workers", type=int, default=1,
                    help="split the search's sequences across N Ray processes, one thread each")
@@ -565,6 +580,8 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--network scores one cell: name it with --cells")
     if args.network is not None and args.simulations:
         p.error("--simulations scores the cell's committed network; drop --network")
+    if args.search_further and not args.simulations:
+        p.error("--search-further needs --simulations")
     if args.workers < 1:
         p.error(f"--workers must be >= 1, got {args.workers}")
     if args.network is not None and not args.network.is_file():
@@ -573,7 +590,8 @@ def main(argv: list[str] | None = None) -> None:
     command = "python recipes/cell_results.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     for name in args.cells:
         record(score_cell(CELLS[name], args.simulations, args.runs, args.network,
-                          args.item_model, args.root_selection, args.workers, args.leaf_eval),
+                          args.item_model, args.root_selection, args.workers, args.leaf_eval,
+                          args.search_further),
                command)
     print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
 

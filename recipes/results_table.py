@@ -239,6 +239,22 @@ def _pm(paired: dict | None) -> str:
             f"({paired['wins']}/{paired['ties']}/{paired['losses']})")
 
 
+def _search_pm(search: dict | None) -> str:
+    """A search entry of the cells table: :func:`_pm` of its difference to the network, with
+    its budget when it is not the tables' 100 simulations.
+
+    Examples:
+        >>> paired = {"mean": 0.01, "stderr": 0.005, "wins": 3, "ties": 5, "losses": 2}
+        >>> _search_pm({"simulations": 400, "search_minus_network": paired})
+        '+1.00 ± 0.50 (3/5/2; 400 sims)'
+        >>> _search_pm({"simulations": 100, "search_minus_network": paired})
+        '+1.00 ± 0.50 (3/5/2)'
+    """
+    text = _pm((search or {}).get("search_minus_network"))
+    sims = (search or {}).get("simulations", 100)
+    return text if text == "–" or sims == 100 else f"{text[:-1]}; {sims} sims)"
+
+
 def _training_chain(training: dict) -> list[dict]:
     """A cell's training records, first stage first (each continuation keeps its start's
     record under ``earlier``)."""
@@ -288,8 +304,8 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
              "held-out generated ones. Paired differences are in points of utilisation, ± the "
              "paired standard error (wins/ties/losses): against `best` on Zhao's sequences "
              "1..100 and on 101..300 (never used for training or selection); the search rows "
-             "(non-oracle, 100 simulations, the network as prior) against the network alone on "
-             "1..100. The published columns give the figure and the network's distance to it "
+             "(non-oracle, 100 simulations unless the entry says otherwise, the network as prior) "
+             "against the network alone on 1..100. The published columns give the figure and the network's distance to it "
              "(not paired: the papers give means only). From `docs/studies/cells.json` "
              "(`python recipes/cell_results.py --cells CELL --simulations 100 [--root-selection halving]`; "
              "the value-leaf search, PUCT with the leaves scored by the cell's value network instead "
@@ -312,7 +328,7 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
         for value in (target(k, b, data, "Zhao"), PUBLIC_REPRODUCTION.get(data) if (k, b) == (0, 1) else None,
                       target(k, b, data, "Puche & Lee")):
             published_cols.append("–" if value is None else f"{100 * value:.1f} ({100 * (ours - value):+.1f})")
-        search = [_pm((cell.get(key) or {}).get("search_minus_network")) for key in ("search", "search_halving", "search_value", "search_mixed")]
+        search = [_search_pm(cell.get(key)) for key in ("search", "search_halving", "search_value", "search_mixed")]
         lines.append(f"| {name} | {100 * ours:.1f}% | {_pm(cell['test'].get('network_minus_best'))} | "
                      f"{_pm((cell.get('further') or {}).get('network_minus_best'))} | "
                      + " | ".join(search + published_cols) + " |")

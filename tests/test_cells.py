@@ -449,3 +449,45 @@ def test_an_empty_out_flag_means_no_results_file(tmp_path, monkeypatch, capsys):
 
     ranking.main(["--quick", "--skip-search", "--out", ""])
     assert "wrote" not in capsys.readouterr().out and not list((tmp_path / "cwd").iterdir())
+
+
+def test_search_further_pairs_the_search_with_the_network_on_the_further_sequences(tmp_path):
+    """``--search-further`` runs the search on the further sequences too, paired with the
+    network alone there; the row stays the test sequences' (fakes stand in for evaluation)."""
+    import json
+    import types
+
+    recipe = _cell_results()
+    scored = []
+
+    def fake_evaluate(policy, data, policy_kwargs=None, **env):
+        scored.append((policy, data.first))
+        level = {"network": 0.70, "best": 0.68, "mcts": 0.72}[policy] + data.first / 1e4
+        return types.SimpleNamespace(summary=lambda: {"episodes": data.num,
+                                                      "mean": {"utilization": level, "packed_items": 20.0},
+                                                      "stderr": {"utilization": 0.01}}, wall_time=1.0,
+                                     level=level)
+
+    score_cell = recipe["score_cell"]
+    score_cell.__globals__.update(
+        STUDY=tmp_path / "study.json",
+        load_dataset=lambda name, first, num: types.SimpleNamespace(first=first, num=num),
+        evaluate=fake_evaluate,
+        evaluate_split=lambda policy, data, workers, **kw: fake_evaluate(policy, data, **kw),
+        paired_difference=lambda a, b: {"mean": a.level - b.level, "stderr": 0.0})
+    cell = recipe["CELLS"]["cut2_k0_b1"]
+    out = score_cell(cell, 4, tmp_path, search_further=True)
+    assert ("mcts", 1) in scored and ("mcts", 101) in scored
+    assert out["search"]["search_minus_network"]["mean"] == pytest.approx(0.02)
+    further = out["search"]["further"]
+    assert further["sequences"] == out["further"]["sequences"] == "zhao:cut2 101..300"
+    assert further["search_minus_network"]["mean"] == pytest.approx(0.02)
+    scored.clear()
+    assert "further" not in score_cell(cell, 4, tmp_path)["search"]
+    assert ("mcts", 101) not in scored
+
+
+def test_cell_results_refuses_search_further_without_a_search(capsys):
+    with pytest.raises(SystemExit):
+        _cell_results()["main"](["--cells", "rs_k0_b1", "--search-further"])
+    assert "--search-further needs --simulations" in capsys.readouterr().err
