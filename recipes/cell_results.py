@@ -440,6 +440,12 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
         out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
                     "setting": setting, "result": _cell_stats(search),
                     "search_minus_network": paired_difference(search, test_alone)}
+        if leaves:
+            out[key].update(leaf_eval=leaf_eval, value_network=str(values),
+                            value_sha256=file_digest(values),
+                            **{k: v for k, v in leaves.items() if k == "leaf_mix"})
+        print(f"{cell.name}  search ({root_selection}): {search.summary()['mean']['utilization']:.4f} "
+              f"paired vs network {out[key]['search_minus_network']['mean'] * 100:+.2f}", flush=True)
         if search_further:
             further_alone, further_data = alones["further"]
             further = evaluate_split("mcts", further_data, workers, policy_kwargs=kwargs, **env)
@@ -450,12 +456,6 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
             print(f"{cell.name}  search ({root_selection}) on {out['further']['sequences']}: "
                   f"{further.summary()['mean']['utilization']:.4f} paired vs network "
                   f"{d['mean'] * 100:+.2f} ± {d['stderr'] * 100:.2f}", flush=True)
-        if leaves:
-            out[key].update(leaf_eval=leaf_eval, value_network=str(values),
-                            value_sha256=file_digest(values),
-                            **{k: v for k, v in leaves.items() if k == "leaf_mix"})
-        print(f"{cell.name}  search ({root_selection}): {search.summary()['mean']['utilization']:.4f} "
-              f"paired vs network {out[key]['search_minus_network']['mean'] * 100:+.2f}", flush=True)
     return out
 
 

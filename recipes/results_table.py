@@ -241,7 +241,8 @@ def _pm(paired: dict | None) -> str:
 
 def _search_pm(search: dict | None) -> str:
     """A search entry of the cells table: :func:`_pm` of its difference to the network, with
-    its budget when it is not the tables' 100 simulations.
+    its budget when it is not the tables' 100 simulations, and its difference on 101..300
+    when it was run there too (``cell_results.py --search-further``).
 
     Examples:
         >>> paired = {"mean": 0.01, "stderr": 0.005, "wins": 3, "ties": 5, "losses": 2}
@@ -249,10 +250,16 @@ def _search_pm(search: dict | None) -> str:
         '+1.00 ± 0.50 (3/5/2; 400 sims)'
         >>> _search_pm({"simulations": 100, "search_minus_network": paired})
         '+1.00 ± 0.50 (3/5/2)'
+        >>> _search_pm({"simulations": 100, "search_minus_network": paired,
+        ...             "further": {"search_minus_network": paired}})
+        '+1.00 ± 0.50 (3/5/2); 101..300: +1.00 ± 0.50 (3/5/2)'
     """
     text = _pm((search or {}).get("search_minus_network"))
     sims = (search or {}).get("simulations", 100)
-    return text if text == "–" or sims == 100 else f"{text[:-1]}; {sims} sims)"
+    if text != "–" and sims != 100:
+        text = f"{text[:-1]}; {sims} sims)"
+    further = (search or {}).get("further")
+    return f"{text}; 101..300: {_pm(further['search_minus_network'])}" if further else text
 
 
 def _training_chain(training: dict) -> list[dict]:
@@ -305,7 +312,8 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
              "paired standard error (wins/ties/losses): against `best` on Zhao's sequences "
              "1..100 and on 101..300 (never used for training or selection); the search rows "
              "(non-oracle, 100 simulations unless the entry says otherwise, the network as prior) "
-             "against the network alone on 1..100. The published columns give the figure and the network's distance to it "
+             "against the network alone on 1..100 (and on 101..300 where the entry says so: "
+             "`--search-further`). The published columns give the figure and the network's distance to it "
              "(not paired: the papers give means only). From `docs/studies/cells.json` "
              "(`python recipes/cell_results.py --cells CELL --simulations 100 [--root-selection halving]`; "
              "the value-leaf search, PUCT with the leaves scored by the cell's value network instead "
