@@ -454,7 +454,6 @@ def test_an_empty_out_flag_means_no_results_file(tmp_path, monkeypatch, capsys):
 def test_search_further_pairs_the_search_with_the_network_on_the_further_sequences(tmp_path):
     """``--search-further`` runs the search on the further sequences too, paired with the
     network alone there; the row stays the test sequences' (fakes stand in for evaluation)."""
-    import json
     import types
 
     recipe = _cell_results()
