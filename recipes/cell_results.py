@@ -36,6 +36,7 @@ e.g. a search-loop run's network before it replaces the committed one)::
     python recipes/cell_results.py                              # all cells, no search
     python recipes/cell_results.py --cells cut2_k0_b3 --simulations 100 --workers 2
     python recipes/cell_results.py --cells cut2_k0_b1 --simulations 100 --root-selection halving
+    python recipes/cell_results.py --cells cut2_k0_b3 --simulations 100 --search-further --reuse-test
     python recipes/cell_results.py --cells cut1_k0_b1 --network runs/search_cut1_k0_b1/network_best.pt
 """
 
@@ -388,13 +389,17 @@ def search_kwargs(cell: Cell, network_path: pathlib.Path, simulations: int, item
 def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                network_path: pathlib.Path | None = None,
                items: str = "training", root_selection: str = "puct", workers: int = 1,
-               leaf_eval: str = "rollout", search_further: bool = False) -> dict:
+               leaf_eval: str = "rollout", search_further: bool = False,
+               reuse_test: bool = False) -> dict:
     """Network alone (test + further, paired with ``best`` and, when it continued from
     another network, with that one) and, optionally, under search (``root_selection``:
     a key of :data:`SEARCHES`, ``leaf_eval`` one of :data:`LEAVES`; its sequences split
     across ``workers`` Ray processes, :func:`rlpack.distributed.evaluate_split`, when more
     than one) on the test sequences and, with ``search_further``, on the further ones too
-    (the tables' row stays the test one; the further figures go to the study file)."""
+    (the tables' row stays the test one; the further figures go to the study file).
+    ``reuse_test`` takes the test sequences' search from the study file instead of running
+    it again (:func:`reused_search`), so ``search_further`` after a row costs only the
+    further sequences."""
     network_path = network_path or cell.network_path
     env = cell_env(cell)
     net = {"checkpoint": str(network_path)}
@@ -435,17 +440,25 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                       **({"leaf_mix": LEAF_MIX} if leaf_eval == "mixed" else {})}
         kwargs = search_kwargs(cell, network_path, simulations, item_model(cell, items), **setting,
                                **leaves)
-        test_alone, test_data = alones["test"]
-        search = evaluate_split("mcts", test_data, workers, policy_kwargs=kwargs, **env)
-        out[key] = {"simulations": simulations, "oracle": False, "item_model": items,
-                    "setting": setting, "result": _cell_stats(search),
-                    "search_minus_network": paired_difference(search, test_alone)}
+        described = {"simulations": simulations, "oracle": False, "item_model": items,
+                     "setting": setting}
         if leaves:
-            out[key].update(leaf_eval=leaf_eval, value_network=str(values),
-                            value_sha256=file_digest(values),
-                            **{k: v for k, v in leaves.items() if k == "leaf_mix"})
-        print(f"{cell.name}  search ({root_selection}): {search.summary()['mean']['utilization']:.4f} "
-              f"paired vs network {out[key]['search_minus_network']['mean'] * 100:+.2f}", flush=True)
+            described.update(leaf_eval=leaf_eval, value_network=str(values),
+                             value_sha256=file_digest(values),
+                             **{k: v for k, v in leaves.items() if k == "leaf_mix"})
+        if reuse_test:
+            out[key] = reused_search(previous, key, digest, described)
+            out["reused"] = [key]  # record() keeps that row and its command as they are
+            print(f"{cell.name}  search ({root_selection}): reusing the study file's "
+                  f"{out[key]['result']['utilization']:.4f}", flush=True)
+        else:
+            test_alone, test_data = alones["test"]
+            search = evaluate_split("mcts", test_data, workers, policy_kwargs=kwargs, **env)
+            out[key] = {**described, "result": _cell_stats(search),
+                        "search_minus_network": paired_difference(search, test_alone)}
+            print(f"{cell.name}  search ({root_selection}): "
+                  f"{search.summary()['mean']['utilization']:.4f} paired vs network "
+                  f"{out[key]['search_minus_network']['mean'] * 100:+.2f}", flush=True)
         if search_further:
             further_alone, further_data = alones["further"]
             further = evaluate_split("mcts", further_data, workers, policy_kwargs=kwargs, **env)
@@ -457,6 +470,27 @@ def score_cell(cell: Cell, simulations: int, runs: pathlib.Path,
                   f"{further.summary()['mean']['utilization']:.4f} paired vs network "
                   f"{d['mean'] * 100:+.2f} ± {d['stderr'] * 100:.2f}", flush=True)
     return out
+
+
+def reused_search(previous: dict, key: str, digest: str, described: dict) -> dict:
+    """The test sequences' figures of the search ``key`` from the study file's entry
+    ``previous`` of the cell, checked to be the same search of the same network (the planner
+    is seeded: running it again gives the same figures).
+
+    Raises:
+        ValueError: the entry has no such search, or it was of another network, value file,
+            budget or setting (named).
+    """
+    earlier = previous.get(key)
+    if earlier is None or previous.get("network_sha256") != digest:
+        raise ValueError(f"the study file has no {key!r} search of this network to reuse; "
+                         f"run it without --reuse-test")
+    differ = sorted(name for name, value in described.items()
+                    if name != "value_network" and earlier.get(name) != value)
+    if differ:
+        raise ValueError(f"the study file's {key!r} search differs in {', '.join(differ)}; "
+                         f"run it without --reuse-test")
+    return {name: value for name, value in earlier.items() if name != "further"}
 
 
 def carried_training(training: dict, previous: dict, digest: str, start_digest: str | None) -> dict:
@@ -501,7 +535,8 @@ def record(out: dict, command: str) -> None:
     """Merge one cell's figures into the rows and study files (under a lock, so several
     processes may score cells side by side)."""
     cell = CELLS[out["cell"]]
-    fresh = [k for k, _, _ in search_kinds() if k in out]  # searched by this run
+    reused = out.pop("reused", [])  # test figures taken from the study file: row stands
+    fresh = [k for k, _, _ in search_kinds() if k in out and k not in reused]  # searched now
     with locked(ROWS):
         rows_file = json.loads(ROWS.read_text()) if ROWS.exists() else {
             "title": "rlpack trained networks per cell (measured)", "description": DESCRIPTION,
@@ -572,6 +607,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--search-further", action="store_true",
                    help="also run the search on the further sequences (FURTHER), paired with the "
                         "network there (study file only; the tables' row is the test sequences')")
+    p.add_argument("--reuse-test", action="store_true",
+                   help="with --search-further: take the test sequences' search from the study "
+                        "file (the same network, value file, budget and setting) and run only "
+                        "the further sequences")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--workers", type=int, default=1,
                    help="split the search's sequences across N Ray processes, one thread each")
@@ -582,6 +621,8 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--simulations scores the cell's committed network; drop --network")
     if args.search_further and not args.simulations:
         p.error("--search-further needs --simulations")
+    if args.reuse_test and not args.search_further:
+        p.error("--reuse-test needs --search-further")
     if args.workers < 1:
         p.error(f"--workers must be >= 1, got {args.workers}")
     if args.network is not None and not args.network.is_file():
@@ -591,7 +632,7 @@ def main(argv: list[str] | None = None) -> None:
     for name in args.cells:
         record(score_cell(CELLS[name], args.simulations, args.runs, args.network,
                           args.item_model, args.root_selection, args.workers, args.leaf_eval,
-                          args.search_further),
+                          args.search_further, args.reuse_test),
                command)
     print(f"wrote {ROWS} and {STUDY}; now: python recipes/results_table.py --render-only")
 

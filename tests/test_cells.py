@@ -486,7 +486,56 @@ def test_search_further_pairs_the_search_with_the_network_on_the_further_sequenc
     assert ("mcts", 101) not in scored
 
 
+def test_reuse_test_runs_only_the_further_search_of_the_same_search_and_keeps_its_row(tmp_path):
+    """``--reuse-test`` takes the test sequences' search from the study file (same network,
+    budget and setting, else a named error), runs only the further sequences, and leaves the
+    row and its command as the run that made them."""
+    import json
+    import types
+
+    recipe = _cell_results()
+    scored = []
+
+    def fake_evaluate(policy, data, policy_kwargs=None, **env):
+        scored.append((policy, data.first))
+        level = {"network": 0.70, "best": 0.68, "mcts": 0.72}[policy]
+        return types.SimpleNamespace(summary=lambda: {"episodes": data.num,
+                                                      "mean": {"utilization": level, "packed_items": 20.0},
+                                                      "stderr": {"utilization": 0.01}}, wall_time=1.0,
+                                     level=level)
+
+    score_cell, record = recipe["score_cell"], recipe["record"]
+    score_cell.__globals__.update(
+        STUDY=tmp_path / "study.json", ROWS=tmp_path / "rows.json",
+        load_dataset=lambda name, first, num: types.SimpleNamespace(first=first, num=num),
+        evaluate=fake_evaluate,
+        evaluate_split=lambda policy, data, workers, **kw: fake_evaluate(policy, data, **kw),
+        paired_difference=lambda a, b: {"mean": a.level - b.level, "stderr": 0.0})
+    cell = recipe["CELLS"]["cut2_k0_b1"]
+    with pytest.raises(ValueError, match="no 'search' search of this network"):
+        score_cell(cell, 4, tmp_path, search_further=True, reuse_test=True)
+    record(score_cell(cell, 4, tmp_path), "cmd-row")
+    scored.clear()
+    with pytest.raises(ValueError, match="differs in simulations"):
+        score_cell(cell, 8, tmp_path, search_further=True, reuse_test=True)
+    out = score_cell(cell, 4, tmp_path, search_further=True, reuse_test=True)
+    assert ("mcts", 1) not in scored and ("mcts", 101) in scored
+    assert out["search"]["search_minus_network"]["mean"] == pytest.approx(0.02)
+    assert out["search"]["further"]["search_minus_network"]["mean"] == pytest.approx(0.02)
+    record(out, "cmd-further")
+    rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
+    assert [r["commands"]["cut2"] for r in rows if r["method"].startswith("Non-oracle MCTS")] == ["cmd-row"]
+    study = json.loads((tmp_path / "study.json").read_text())["cells"]["cut2_k0_b1"]
+    assert "further" in study["search"] and "reused" not in study
+
+
 def test_cell_results_refuses_search_further_without_a_search(capsys):
     with pytest.raises(SystemExit):
         _cell_results()["main"](["--cells", "rs_k0_b1", "--search-further"])
     assert "--search-further needs --simulations" in capsys.readouterr().err
+
+
+def test_cell_results_refuses_reuse_test_without_search_further(capsys):
+    with pytest.raises(SystemExit):
+        _cell_results()["main"](["--cells", "rs_k0_b1", "--simulations", "4", "--reuse-test"])
+    assert "--reuse-test needs --search-further" in capsys.readouterr().err
