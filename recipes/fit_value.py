@@ -4,12 +4,17 @@ The cell's committed network plays greedily on generated sequences of its data s
 (never Zhao's files; a seed no table or adoption rule spends); every decision's state is
 labelled with the utilisation that episode ended at, and the network's value trunk and
 head (started afresh) are regressed on those labels (``rlpack.algorithms.value_fit``).
-The policy is untouched. The file is the search's ``value_checkpoint`` (``leaf_eval="utilization"``)::
+The policy is untouched. The file is the search's ``value_checkpoint`` (``leaf_eval="utilization"``).
+With ``--player search`` the episodes are played by the cell's value-leaf search instead
+(the tables' non-oracle search, ``--simulations`` a decision, its leaves scored by the
+cell's current value file), so the labels include the departures from the network that
+the search makes::
 
     python recipes/fit_value.py --cell cut1_k0_b1
     python recipes/search_sweep.py --cell cut1_k0_b1 --set "" \\
         --set leaf_eval=utilization,value_checkpoint=docs/results/networks/values/cut1_k0_b1.pt
     python recipes/cell_results.py --cells cut1_k0_b1 --simulations 100 --leaf-eval utilization
+    python recipes/fit_value.py --cell cut1_k0_b1 --player search  # -> values/cut1_k0_b1_search.pt
 
 It prints the held-out error before and after (and the share of the outcome's variance
 explained) and writes ``--out`` (default ``docs/results/networks/values/CELL.pt``) with
@@ -27,7 +32,8 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
 
-from cell_results import CELLS, VALUE_DIR, cell_env, file_digest  # noqa: E402
+from cell_results import (CELLS, VALUE_DIR, cell_env, file_digest, item_model, search_kwargs,  # noqa: E402
+                          value_file)
 
 import torch  # noqa: E402
 
@@ -38,6 +44,7 @@ from rlpack.evaluation import set_threads  # noqa: E402
 from rlpack.models import (VALUE_TARGET, NetworkPolicy, PackingNet, load_network, observation_keys,
                            save_checkpoint)  # noqa: E402
 from rlpack.models.precision import resolve_precision  # noqa: E402
+from rlpack.planners import make_mcts  # noqa: E402
 
 # ---------------------------------------------------------------- config
 SEED = 7000003  # generated sequences of the fit: not training's (0 and up), held-out's, nor a rule's
@@ -59,11 +66,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--valid", type=int, default=VALID)
     p.add_argument("--epochs", type=int, default=EPOCHS)
     p.add_argument("--seed", type=int, default=SEED)
-    p.add_argument("--out", type=pathlib.Path, default=None, help="default: values/CELL.pt")
+    p.add_argument("--out", type=pathlib.Path, default=None,
+                   help="default: values/CELL.pt (values/CELL_search.pt with --player search)")
+    p.add_argument("--player", choices=["network", "search"], default="network",
+                   help="who plays the episodes: the network, greedy, or the cell's value-leaf search")
+    p.add_argument("--simulations", type=int, default=100, help="--player search: per decision")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
-    if args.episodes < 1 or args.valid < 1 or args.epochs < 1:
-        p.error("--episodes, --valid and --epochs must be >= 1")
+    if args.episodes < 1 or args.valid < 1 or args.epochs < 1 or args.simulations < 1:
+        p.error("--episodes, --valid, --epochs and --simulations must be >= 1")
     return args
 
 
@@ -80,13 +91,14 @@ def with_fresh_value(net: PackingNet, seed: int) -> PackingNet:
     return full
 
 
-def episodes(cell, policy, keys: list[str], first: int, num: int, seed: int):
-    """``policy_episodes`` on generated sequences ``first .. first + num - 1``, in chunks."""
+def episodes(cell, make_policy, keys: list[str], first: int, num: int, seed: int):
+    """``policy_episodes`` of ``make_policy(env)`` on generated sequences ``first .. first +
+    num - 1``, in chunks (one env a chunk)."""
     parts = []
     for start in range(first, first + num, CHUNK):
         seqs = make_sequences(cell.data, min(CHUNK, first + num - start), first=start, seed=seed)
         env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **cell_env(cell))
-        parts.append(policy_episodes(env, policy, keys))
+        parts.append(policy_episodes(env, make_policy(env), keys))
     return torch.cat(parts)
 
 
@@ -95,14 +107,20 @@ def main(argv: list[str] | None = None) -> dict:
     set_threads(args.threads)
     cell = CELLS[args.cell]
     source = args.network or cell.network_path
-    out = args.out or VALUE_DIR / f"{cell.name}.pt"
+    out = args.out or VALUE_DIR / f"{cell.name}{'_search' if args.player == 'search' else ''}.pt"
     net = with_fresh_value(load_network(source), args.seed)
     net.set_precision(resolve_precision("auto"))
     keys = observation_keys(net)
-    policy = NetworkPolicy(net)
+    if args.player == "search":  # the tables' value-leaf search of this network (non-oracle)
+        planner = search_kwargs(cell, source, args.simulations, item_model(cell, "training"),
+                                leaf_eval="utilization", value_checkpoint=str(value_file(cell, source)))
+        make_policy = lambda env: make_mcts(env, **planner)  # noqa: E731
+    else:
+        policy = NetworkPolicy(net)
+        make_policy = lambda env: policy  # noqa: E731
     t0 = time.perf_counter()
-    train = episodes(cell, policy, keys, 0, args.episodes, args.seed)
-    valid = episodes(cell, policy, keys, args.episodes, args.valid, args.seed)
+    train = episodes(cell, make_policy, keys, 0, args.episodes, args.seed)
+    valid = episodes(cell, make_policy, keys, args.episodes, args.valid, args.seed)
     play_s = time.perf_counter() - t0
     before = value_error(net, valid)
     print(f"{cell.name}: {train.shape[0]} decisions of {args.episodes} episodes "
@@ -115,7 +133,9 @@ def main(argv: list[str] | None = None) -> dict:
     after = value_error(net, valid)
     print(f"{cell.name}: fit {stats['value/time_s']:.0f} s, train mse {stats['value/loss']:.5f}; "
           f"held-out mse {after['mse']:.5f}, explained {after['explained']:.3f}", flush=True)
-    fit = {**stats, "play_s": play_s, "episodes": args.episodes, "valid_episodes": args.valid,
+    fit = {**stats, "play_s": play_s, "player": args.player,
+           **({"simulations": args.simulations} if args.player == "search" else {}),
+           "episodes": args.episodes, "valid_episodes": args.valid,
            "epochs": args.epochs, "batch_size": BATCH, "lr": LR, "lr_decay": LR_DECAY,
            "seed": args.seed, "held_out_before": before, "held_out": after}
     save_checkpoint(out, net.set_precision(None), value_target=VALUE_TARGET, cell=cell.name,

@@ -193,3 +193,14 @@ def test_fit_value_recipe_writes_a_value_file_the_search_reads(tmp_path, capsys)
     assert data["command"].startswith("python recipes/fit_value.py --cell cut2_k0_b3")
     assert load_value_network(out) is not None
     assert ns["SEED"] not in (0, 1000003, 424242)  # neither training's, held-out's nor the sweep's
+
+
+def test_fit_value_recipe_can_label_the_search_own_play(tmp_path):
+    ns = runpy.run_path(str(ROOT / "recipes" / "fit_value.py"), run_name="recipe")
+    out = tmp_path / "value.pt"
+    fit = ns["main"](["--cell", "rs_k0_b1", "--player", "search", "--simulations", "2",
+                      "--episodes", "1", "--valid", "1", "--epochs", "1", "--out", str(out)])
+    assert fit["player"] == "search" and fit["simulations"] == 2
+    assert load_value_network(out) is not None
+    with pytest.raises(SystemExit):
+        ns["main"](["--cell", "rs_k0_b1", "--player", "search", "--simulations", "0"])
