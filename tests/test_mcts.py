@@ -364,7 +364,8 @@ def test_runs_in_a_torchrl_collector():
     env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), buffer_size=2, generator="rs",
                      size_range=(1, 2), seed=0)
     planner = make_mcts(env, simulations=8, seed=0)
-    collector = Collector(env, planner, frames_per_batch=8, total_frames=16)
+    collector = Collector(env, planner, frames_per_batch=8, total_frames=16,
+                          auto_register_policy_transforms=False)  # the planner keeps no recurrent state
     batches = list(collector)
     collector.shutdown()
     assert len(batches) == 2
