@@ -208,6 +208,30 @@ def test_search_sweep_pairs_each_setting_with_the_network(capsys, tmp_path):
         ns["parse_setting"]("q_scale")
 
 
+
+def test_generated_check_pairs_each_cells_network_with_best_and_merges_rows(capsys, tmp_path):
+    """The larger second set: each cell's committed network against ``best`` on generated
+    sequences, one merged row per cell, sequences and network (a rerun replaces)."""
+    import json
+    import runpy
+
+    ns = runpy.run_path(str(ROOT / "recipes" / "generated_check.py"), run_name="recipe")
+    out_file = tmp_path / "check.json"
+    ns["main"](["--cells", "rs_k0_b1", "cut2_k0_b3", "--num", "3", "--out", str(out_file)])
+    out = capsys.readouterr().out
+    assert out.count("paired") == 2 and "3 generated rs, seed 91000011" in out
+    rows = json.loads(out_file.read_text())["rows"]
+    assert [r["cell"] for r in rows] == ["rs_k0_b1", "cut2_k0_b3"]
+    d = rows[0]["network_minus_best"]
+    assert d["sequences"] == 3 and d["wins"] + d["ties"] + d["losses"] == 3
+    assert d["mean"] == pytest.approx(rows[0]["network_utilization"] - rows[0]["best_utilization"])
+    ns["main"](["--cells", "rs_k0_b1", "--num", "3", "--out", str(out_file)])
+    assert len(json.loads(out_file.read_text())["rows"]) == 2
+    assert ns["SEED"] not in (0, 1000003)  # neither training's seeds nor held-out's
+    with pytest.raises(SystemExit):
+        ns["parse_args"](["--num", "1"])
+    assert "--num must be at least 2" in capsys.readouterr().err
+
 def _network_reading_no_ranking(tmp_path, name: str = "cut1_k0_b1"):
     """A cell and a small network file of its shape that reads no heuristic's ranking (the
     sweep's input), recorded as an RL run; the committed networks may all read one."""
