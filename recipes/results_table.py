@@ -292,6 +292,32 @@ def _training_text(chain: list[dict]) -> str:
             + (f"; {updates} RL updates recorded" if updates else ""))
 
 
+def _generated_checks(path: pathlib.Path) -> dict[tuple[str, str], dict]:
+    """(cell, network digest) -> its row of ``recipes/generated_check.py`` with the most
+    sequences (none when the file is missing)."""
+    rows = json.loads(path.read_text(encoding="utf-8"))["rows"] if path.exists() else []
+    picked: dict[tuple[str, str], dict] = {}
+    for row in sorted(rows, key=lambda r: r["network_minus_best"]["sequences"]):
+        picked[(row["cell"], row["network_sha256"])] = row
+    return picked
+
+
+def _generated_pm(row: dict | None) -> str:
+    """``_pm`` of a generated check, with its sequence count.
+
+    Examples:
+        >>> _generated_pm({"network_minus_best": {"mean": 0.01, "stderr": 0.002, "wins": 5,
+        ...                "ties": 3, "losses": 2, "sequences": 10}})
+        '+1.00 ± 0.20 (5/3/2; 10 seqs)'
+        >>> _generated_pm(None)
+        '–'
+    """
+    if row is None:
+        return "–"
+    d = row["network_minus_best"]
+    return f"{_pm(d)[:-1]}; {d['sequences']} seqs)"
+
+
 def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
     """Per cell: the committed network on Zhao's 1..100 and 101..300 paired against
     ``best``, its search rows paired against it, where it stands against the published
@@ -299,6 +325,7 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
     if not studies.exists():
         return []
     cells = json.loads(studies.read_text(encoding="utf-8")).get("cells", {})
+    generated = _generated_checks(studies.parent / "generated_check.json")
 
     def target(k: int, b: int, data: str, name: str) -> float | None:
         row = next((r for r in published if (r["rotations"], r["buffer_size"]) == (k, b)
@@ -310,7 +337,8 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
              "non-oracle, trained on generated sequences of its data set only and selected on "
              "held-out generated ones. Paired differences are in points of utilisation, ± the "
              "paired standard error (wins/ties/losses): against `best` on Zhao's sequences "
-             "1..100 and on 101..300 (never used for training or selection); the search rows "
+             "1..100 and on 101..300 (never used for training or selection), and on fresh generated "
+             "sequences of the cell's data set (`python recipes/generated_check.py`); the search rows "
              "(non-oracle, 100 simulations unless the entry says otherwise, the network as prior) "
              "against the network alone on 1..100 (and on 101..300 where the entry says so: "
              "`--search-further`). The published columns give the figure and the network's distance to it "
@@ -320,11 +348,12 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
              "of rollouts: `python recipes/fit_value.py --cell CELL`, then `--leaf-eval utilization`; the "
              "mixed-leaf search, each leaf scored half by that value and half by a greedy rollout, "
              "AlphaGo's lambda = 0.5: `--leaf-eval mixed`).", "",
-             "| cell | network, 1..100 | − best, 1..100 | − best, 101..300 | PUCT search − network "
+             "| cell | network, 1..100 | − best, 1..100 | − best, 101..300 | − best, generated "
+             "| PUCT search − network "
              "| halving search − network | value-leaf search − network | mixed-leaf search − network "
              "| Zhao et al. 2021 "
              "| public reproduction | Puche & Lee 2022 |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     commands = []
     for name, cell in cells.items():
         if "test" not in cell or " " in name:  # only the nine committed cells
@@ -339,6 +368,7 @@ def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
         search = [_search_pm(cell.get(key)) for key in ("search", "search_halving", "search_value", "search_mixed")]
         lines.append(f"| {name} | {100 * ours:.1f}% | {_pm(cell['test'].get('network_minus_best'))} | "
                      f"{_pm((cell.get('further') or {}).get('network_minus_best'))} | "
+                     f"{_generated_pm(generated.get((name, cell.get('network_sha256'))))} | "
                      + " | ".join(search + published_cols) + " |")
         chain = _training_chain(cell.get("training") or {})
         commands.append(f"- `{name}`: {_training_text(chain)}. "
