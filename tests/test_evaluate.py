@@ -237,6 +237,7 @@ def test_cells_section_sums_a_networks_runs_and_says_what_was_not_recorded(tmp_p
     ns = recipe("results_table.py")
     paired = {"mean": -0.0065, "stderr": 0.0128, "wins": 43, "ties": 5, "losses": 52, "sequences": 100}
     study = {"cells": {"cut2_k0_b3": {
+        "network_sha256": "abc",
         "test": {"network": {"utilization": 0.745}, "network_minus_best": paired},
         "further": {"network_minus_best": paired},
         "search": {"search_minus_network": {**paired, "mean": 0.0177}},
@@ -251,8 +252,15 @@ def test_cells_section_sums_a_networks_runs_and_says_what_was_not_recorded(tmp_p
                   "cells": {"cut2": {"utilization": 0.771}}}]
     lines = ns["_cells_section"](path, published)
     rows = [line for line in lines if line.startswith("| cut2")]
-    assert rows == ["| cut2_k0_b3 | 74.5% | -0.65 ± 1.28 (43/5/52) | -0.65 ± 1.28 (43/5/52) | "
+    assert rows == ["| cut2_k0_b3 | 74.5% | -0.65 ± 1.28 (43/5/52) | -0.65 ± 1.28 (43/5/52) | – | "
                     "+1.77 ± 1.28 (43/5/52) | – | – | – | – | – | 77.1 (-2.6) |"]
+    # the generated check of the same network file (by digest), the larger set when several
+    checks = [{"cell": "cut2_k0_b3", "network_sha256": digest,
+               "network_minus_best": {**paired, "mean": mean, "sequences": n}}
+              for digest, mean, n in (("abc", 0.009, 3000), ("abc", 0.5, 10), ("old", 0.5, 9000))]
+    (tmp_path / "generated_check.json").write_text(json.dumps({"rows": checks}))
+    row = next(line for line in ns["_cells_section"](path, published) if line.startswith("| cut2"))
+    assert "| -0.65 ± 1.28 (43/5/52) | +0.90 ± 1.28 (43/5/52; 3000 seqs) | +1.77" in row
     made = next(line for line in lines if line.startswith("- `cut2_k0_b3`"))
     assert "supervised (best) + self-critical RL; 94 min (+ 1 run whose minutes were not recorded)" in made
     assert "3.00 M frames; 600 RL updates" in made
