@@ -315,7 +315,8 @@ def _generated_pm(row: dict | None) -> str:
     if row is None:
         return "–"
     d = row["network_minus_best"]
-    return f"{_pm(d)[:-1]}; {d['sequences']} seqs)"
+    return (f"{100 * d['mean']:+.2f} ± {100 * d['stderr']:.2f} "
+            f"({d['wins']}/{d['ties']}/{d['losses']}; {d['sequences']} seqs)")
 
 
 def _cells_section(studies: pathlib.Path, published: list[dict]) -> list[str]:
