@@ -18,7 +18,6 @@ A measurement only: nothing here picks a network or a setting.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 
@@ -26,7 +25,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling 
 
 from cell_results import CELLS, cell_env, file_digest  # noqa: E402
 
-from rlpack.atomic import locked, write_json  # noqa: E402
+from rlpack.atomic import merge_row  # noqa: E402
 from rlpack.cli import optional_path  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
 
@@ -63,13 +62,9 @@ def check_cell(name: str, num: int, seed: int) -> dict:
 
 def record(path: pathlib.Path, row: dict) -> None:
     """Merge ``row`` into the results file (the same cell, sequences and network replace)."""
-    with locked(path):
-        doc = json.loads(path.read_text()) if path.exists() else {
-            "description": "recipes/generated_check.py: each cell's committed network against "
-                           "best on fresh generated sequences, paired", "rows": []}
-        key = ("cell", "sequences", "network_sha256")
-        doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
-        write_json(path, doc)
+    merge_row(path, row, ("cell", "sequences", "network_sha256"),
+              "recipes/generated_check.py: each cell's committed network against best on fresh "
+              "generated sequences, paired")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -27,7 +27,6 @@ frames), its ``config`` names the start (``init_network``) and the weight, and i
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 import tempfile
@@ -37,7 +36,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling 
 from cell_results import CELLS, cell_env, file_digest  # noqa: E402
 
 from rlpack.algorithms.common import network_record  # noqa: E402
-from rlpack.atomic import locked, write_json  # noqa: E402
+from rlpack.atomic import merge_row  # noqa: E402
 from rlpack.cli import optional_path  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
 from rlpack.envs import PackingEnv  # noqa: E402
@@ -134,13 +133,9 @@ def main(argv: list[str] | None = None) -> None:
 
 def record(path: pathlib.Path, row: dict) -> None:
     """Merge ``row`` into the results file (same cell, weight, sequences and network replace)."""
-    with locked(path):
-        doc = json.loads(path.read_text()) if path.exists() else {
-            "description": "recipes/score_prior_sweep.py: a committed network plus best's ranking "
-                           "times a weight, greedy, on held-out generated sequences", "rows": []}
-        key = ("cell", "score_prior", "sequences", "network", "network_sha256")
-        doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
-        write_json(path, doc)
+    merge_row(path, row, ("cell", "score_prior", "sequences", "network", "network_sha256"),
+              "recipes/score_prior_sweep.py: a committed network plus best's ranking times a "
+              "weight, greedy, on held-out generated sequences")
 
 
 if __name__ == "__main__":

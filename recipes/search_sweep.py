@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import ast
-import json
 import pathlib
 import sys
 import time
@@ -31,7 +30,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling 
 
 from cell_results import CELLS, cell_env, file_digest, item_model, search_kwargs  # noqa: E402
 
-from rlpack.atomic import locked, write_json  # noqa: E402
+from rlpack.atomic import merge_row  # noqa: E402
 from rlpack.cli import optional_path  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, paired_difference, set_threads  # noqa: E402
 
@@ -107,13 +106,9 @@ def main(argv: list[str] | None = None) -> None:
 def record(path: pathlib.Path, row: dict) -> None:
     """Merge ``row`` into the results file (the same cell, setting, budget, sequences and
     network file replace; a network committed later at the same path gets rows of its own)."""
-    with locked(path):  # sweeps of several cells may run side by side
-        doc = json.loads(path.read_text()) if path.exists() else {
-            "description": "recipes/search_sweep.py: search settings on held-out generated sequences, "
-                           "paired against the cell's network alone", "rows": []}
-        key = ("cell", "setting", "simulations", "sequences", "network", "network_sha256")
-        doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
-        write_json(path, doc)
+    merge_row(path, row, ("cell", "setting", "simulations", "sequences", "network", "network_sha256"),
+              "recipes/search_sweep.py: search settings on held-out generated sequences, paired "
+              "against the cell's network alone")  # under a lock: sweeps may run side by side
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import json
 import os
 import pathlib
 import tempfile
-from typing import IO, Any, Iterator
+from typing import IO, Any, Iterator, Sequence
 
 
 def _umask() -> int:
@@ -116,3 +116,26 @@ def locked(path: str | os.PathLike) -> Iterator[None]:
     with open(lock_path, "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         yield
+
+
+def merge_row(path: str | os.PathLike, row: dict, key: Sequence[str], description: str) -> None:
+    """Merge ``row`` into the rows file ``path`` (``{"description": ..., "rows": [...]}``,
+    made with ``description`` when absent): a row equal to it on every field of ``key``
+    is replaced, others are kept; read, merge and write happen under :func:`locked`, and
+    the write is atomic.
+
+    Examples:
+        >>> import tempfile, os, json
+        >>> path = os.path.join(tempfile.mkdtemp(), "rows.json")
+        >>> merge_row(path, {"cell": "a", "x": 1}, ("cell",), "demo")
+        >>> merge_row(path, {"cell": "a", "x": 2}, ("cell",), "demo")
+        >>> merge_row(path, {"cell": "b", "x": 3}, ("cell",), "demo")
+        >>> [r["x"] for r in json.load(open(path))["rows"]]
+        [2, 3]
+    """
+    with locked(path):
+        file = pathlib.Path(path)
+        doc = json.loads(file.read_text()) if file.exists() else {"description": description,
+                                                                   "rows": []}
+        doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
+        write_json(path, doc)
