@@ -8,13 +8,18 @@ The policy is untouched. The file is the search's ``value_checkpoint`` (``leaf_e
 With ``--player search`` the episodes are played by the cell's value-leaf search instead
 (the tables' non-oracle search, ``--simulations`` a decision, its leaves scored by the
 cell's current value file), so the labels include the departures from the network that
-the search makes::
+the search makes. With ``--player departures`` the network's own episodes are joined by as
+many more in which it departs once, at a decision drawn in ``[0, --depart-within)``, to one
+of its next ``--considered - 1`` choices (``DepartingPolicy``); of those only the decisions
+after the departure are kept (``after_departures``), so every label is still the network's
+outcome from its state, now on the states a search's alternatives lead to::
 
     python recipes/fit_value.py --cell cut1_k0_b1
     python recipes/search_sweep.py --cell cut1_k0_b1 --set "" \\
         --set leaf_eval=utilization,value_checkpoint=docs/results/networks/values/cut1_k0_b1.pt
     python recipes/cell_results.py --cells cut1_k0_b1 --simulations 100 --leaf-eval utilization
     python recipes/fit_value.py --cell cut1_k0_b1 --player search  # -> values/cut1_k0_b1_search.pt
+    python recipes/fit_value.py --cell cut1_k0_b1 --player departures  # -> values/cut1_k0_b1_departures.pt
 
 It prints the held-out error before and after (and the share of the outcome's variance
 explained) and writes ``--out`` (default ``docs/results/networks/values/CELL.pt``) with
@@ -37,7 +42,8 @@ from cell_results import (CELLS, VALUE_DIR, cell_env, file_digest, item_model, s
 
 import torch  # noqa: E402
 
-from rlpack.algorithms.value_fit import fit_value, policy_episodes, value_error  # noqa: E402
+from rlpack.algorithms.value_fit import (DepartingPolicy, after_departures, fit_value,  # noqa: E402
+                                         policy_episodes, value_error)
 from rlpack.data import make_sequences, pad_sequences  # noqa: E402
 from rlpack.envs import PackingEnv  # noqa: E402
 from rlpack.evaluation import set_threads  # noqa: E402
@@ -55,6 +61,8 @@ BATCH = 256
 LR = 1e-3
 LR_DECAY = 0.5  # per epoch
 CHUNK = 500  # episodes played in one batched env
+DEPART_WITHIN = 20  # --player departures: the departing decision is drawn in [0, this)
+CONSIDERED = 4  # --player departures: the network's first choice and its next three
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -68,13 +76,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=SEED)
     p.add_argument("--out", type=pathlib.Path, default=None,
                    help="default: values/CELL.pt (values/CELL_search.pt with --player search)")
-    p.add_argument("--player", choices=["network", "search"], default="network",
-                   help="who plays the episodes: the network, greedy, or the cell's value-leaf search")
+    p.add_argument("--player", choices=["network", "search", "departures"], default="network",
+                   help="who plays the episodes: the network, greedy, the cell's value-leaf search, "
+                        "or the network plus as many episodes with one departure each")
     p.add_argument("--simulations", type=int, default=100, help="--player search: per decision")
+    p.add_argument("--depart-within", type=int, default=DEPART_WITHIN,
+                   help="--player departures: the departing decision is drawn in [0, this)")
+    p.add_argument("--considered", type=int, default=CONSIDERED,
+                   help="--player departures: the departures pick among the network's next this - 1")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
-    if args.episodes < 1 or args.valid < 1 or args.epochs < 1 or args.simulations < 1:
-        p.error("--episodes, --valid, --epochs and --simulations must be >= 1")
+    if min(args.episodes, args.valid, args.epochs, args.simulations, args.depart_within) < 1:
+        p.error("--episodes, --valid, --epochs, --simulations and --depart-within must be >= 1")
+    if args.considered < 2:
+        p.error(f"--considered must be >= 2 (the network's choice and an alternative), got {args.considered}")
     return args
 
 
@@ -102,12 +117,26 @@ def episodes(cell, make_policy, keys: list[str], first: int, num: int, seed: int
     return torch.cat(parts)
 
 
+def departure_episodes(cell, net: PackingNet, keys: list[str], first: int, num: int, seed: int,
+                       within: int, considered: int):
+    """The decisions after one departure an episode (:class:`DepartingPolicy`, each episode's
+    decision drawn uniformly in ``[0, within)``), on generated sequences ``first ..``."""
+    parts, gen = [], torch.Generator().manual_seed(seed)
+    for start in range(first, first + num, CHUNK):
+        seqs = make_sequences(cell.data, min(CHUNK, first + num - start), first=start, seed=seed)
+        env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **cell_env(cell))
+        departures = torch.randint(0, within, (len(seqs),), generator=gen)
+        policy = DepartingPolicy(net, departures, considered=considered, seed=seed + start)
+        parts.append(after_departures(policy_episodes(env, policy, keys), departures))
+    return torch.cat(parts)
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     set_threads(args.threads)
     cell = CELLS[args.cell]
     source = args.network or cell.network_path
-    out = args.out or VALUE_DIR / f"{cell.name}{'_search' if args.player == 'search' else ''}.pt"
+    out = args.out or VALUE_DIR / f"{cell.name}{'' if args.player == 'network' else '_' + args.player}.pt"
     net = with_fresh_value(load_network(source), args.seed)
     net.set_precision(resolve_precision("auto"))
     keys = observation_keys(net)
@@ -121,9 +150,15 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
     train = episodes(cell, make_policy, keys, 0, args.episodes, args.seed)
     valid = episodes(cell, make_policy, keys, args.episodes, args.valid, args.seed)
+    if args.player == "departures":  # further sequences: after the held-out ones
+        away = departure_episodes(cell, net, keys, args.episodes + args.valid, args.episodes, args.seed,
+                                  args.depart_within, args.considered)
+        print(f"{cell.name}: {train.shape[0]} decisions of the network's {args.episodes} episodes, "
+              f"{away.shape[0]} after a departure in {args.episodes} more", flush=True)
+        train = torch.cat([train, away])
     play_s = time.perf_counter() - t0
     before = value_error(net, valid)
-    print(f"{cell.name}: {train.shape[0]} decisions of {args.episodes} episodes "
+    print(f"{cell.name}: {train.shape[0]} decisions to fit "
           f"(mean final utilisation {float(train['final_utilization'].mean()):.4f}), played in "
           f"{play_s:.0f} s; held-out mse before {before['mse']:.5f} (variance {before['variance']:.5f})",
           flush=True)
@@ -135,6 +170,8 @@ def main(argv: list[str] | None = None) -> dict:
           f"held-out mse {after['mse']:.5f}, explained {after['explained']:.3f}", flush=True)
     fit = {**stats, "play_s": play_s, "player": args.player,
            **({"simulations": args.simulations} if args.player == "search" else {}),
+           **({"depart_within": args.depart_within, "considered": args.considered}
+              if args.player == "departures" else {}),
            "episodes": args.episodes, "valid_episodes": args.valid,
            "epochs": args.epochs, "batch_size": BATCH, "lr": LR, "lr_decay": LR_DECAY,
            "seed": args.seed, "held_out_before": before, "held_out": after}

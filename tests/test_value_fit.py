@@ -9,12 +9,13 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from rlpack.algorithms.value_fit import fit_value, policy_episodes, value_error
+from rlpack.algorithms.value_fit import (DepartingPolicy, after_departures, fit_value, policy_episodes,
+                                         value_error)
 from rlpack.data import make_sequences, pad_sequences
 from rlpack.envs import PackingEnv
 from rlpack.evaluation import Dataset, evaluate
-from rlpack.models import (VALUE_TARGET, NetConfig, from_env, load_value_network, make_policy_value,
-                           observation_keys, save_checkpoint)
+from rlpack.models import (VALUE_TARGET, NetConfig, NetworkPolicy, from_env, load_value_network, masked_logits,
+                           make_policy_value, observation_keys, save_checkpoint)
 from rlpack.planners import MCTS, make_mcts
 from rlpack.policies import make_policy
 
@@ -42,6 +43,39 @@ def test_episode_labels_are_the_utilisation_each_episode_ends_at():
         assert torch.allclose(labels, torch.full_like(labels, float(result.utilization[row])))
     first = data["episode"] == 0  # the states are the episode's, in order: heights only grow
     assert (data["height_map"][first].sum((-2, -1)).diff() >= 0).all()
+
+
+def test_departing_policy_leaves_the_argmax_once_at_its_decision_and_labels_only_after_it():
+    """Each row plays the network's argmax but at its departing decision, where it takes
+    another of the network's top choices; the kept labels are the decisions after it (all
+    of an episode that never departs), and each is that episode's final utilisation."""
+    seqs = _sequences(4)
+    env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **TINY)
+    net = from_env(env, "tiny")
+    greedy = NetworkPolicy(net)
+    departures = torch.tensor([0, 2, -1, 100])
+    away = DepartingPolicy(net, departures, considered=3, seed=1)
+    td, steps = env.reset(), 0
+    while not td["done"].all():
+        live = ~td["done"].reshape(-1)
+        mine, argmax = away(td.clone())["action"], greedy(td.clone())["action"]
+        differs = (mine != argmax) & live
+        assert differs.tolist() == ((departures == steps) & live).tolist()
+        top = masked_logits(net.policy_logits(td["height_map"], td["buffer"]), td["action_mask"]).topk(3)
+        assert bool((top.indices[:, 1:] == mine[:, None]).any(-1)[differs].all())
+        td = env.step(td.set("action", mine))["next"]  # one draw a decision, as below
+        steps += 1
+    env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **TINY)
+    data = policy_episodes(env, DepartingPolicy(net, departures, considered=3, seed=1),
+                           observation_keys(net))
+    kept = after_departures(data, departures)
+    counts = torch.bincount(data["episode"], minlength=4)
+    assert torch.bincount(kept["episode"], minlength=4).tolist() == [
+        int(counts[0]) - 1, int(counts[1]) - 3, int(counts[2]), int(counts[3])]
+    final = td["packed_volume"].reshape(-1).float() / 64
+    assert torch.equal(kept["final_utilization"], final[kept["episode"]])
+    with pytest.raises(ValueError, match="considered must be >= 2"):
+        DepartingPolicy(net, departures, considered=1)
 
 
 def test_fit_moves_the_value_only_and_lowers_its_error():
@@ -204,3 +238,14 @@ def test_fit_value_recipe_can_label_the_search_own_play(tmp_path):
     assert load_value_network(out) is not None
     with pytest.raises(SystemExit):
         ns["main"](["--cell", "rs_k0_b1", "--player", "search", "--simulations", "0"])
+
+
+def test_fit_value_recipe_can_add_episodes_with_one_departure(tmp_path, capsys):
+    ns = runpy.run_path(str(ROOT / "recipes" / "fit_value.py"), run_name="recipe")
+    out = tmp_path / "value.pt"
+    fit = ns["main"](["--cell", "cut1_k0_b1", "--player", "departures", "--episodes", "3", "--valid", "1",
+                      "--epochs", "1", "--depart-within", "4", "--out", str(out)])
+    assert fit["player"] == "departures" and (fit["depart_within"], fit["considered"]) == (4, 4)
+    assert "after a departure" in capsys.readouterr().out and load_value_network(out) is not None
+    with pytest.raises(SystemExit):
+        ns["main"](["--cell", "cut1_k0_b1", "--player", "departures", "--considered", "1"])

@@ -10,6 +10,10 @@ episode ends at from there, averaged over the futures the generator produces
 * :func:`policy_episodes` plays a policy (a cell's greedy network) on a batch of
   sequences and keeps every decision's observation with the utilisation its episode
   ended at (``final_utilization``);
+* :class:`DepartingPolicy` plays the greedy network but for one placement an episode
+  taken from the network's next few choices, and :func:`after_departures` keeps the
+  decisions whose labels are still the network's own outcome from there (the states
+  a search's alternatives lead to, which the network's own play never visits);
 * :func:`fit_value` regresses the network's value head and its own trunk on them (mean
   squared error, Adam; the head starts at the labels' mean, :func:`start_at_mean`); the
   policy's weights do not move;
@@ -44,11 +48,12 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import step_mdp
 
 from rlpack.envs import PackingEnv
-from rlpack.models import VALUE_TARGET, PackingNet, observation_keys
+from rlpack.models import VALUE_TARGET, PackingNet, masked_logits, observation_keys
 
 from .imitation import adam_epochs, check_fit_settings
 
-__all__ = ["VALUE_TARGET", "fit_value", "policy_episodes", "start_at_mean", "value_error"]
+__all__ = ["VALUE_TARGET", "DepartingPolicy", "after_departures", "fit_value", "policy_episodes",
+           "start_at_mean", "value_error"]
 
 
 def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequence[str]) -> TensorDictBase:
@@ -61,26 +66,113 @@ def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequenc
         keys: the observation keys to keep (:func:`~rlpack.models.observation_keys`).
 
     Returns:
-        A flat TensorDict ``[T]`` of ``keys``, ``final_utilization`` (float32) and
-        ``episode`` (the row, int64), in step order.
+        A flat TensorDict ``[T]`` of ``keys``, ``final_utilization`` (float32),
+        ``episode`` (the row, int64) and ``step`` (the decision's index in its episode,
+        int64), in step order.
     """
     volume = math.prod(env.bin_size)
-    parts, rows = [], []
+    parts, rows, steps = [], [], []
     with torch.no_grad():
         td = env.reset()
         done = td.get("done").reshape(-1)
+        step = 0
         while not bool(done.all()):
             live = (~done).nonzero().squeeze(-1)
             parts.append(td.select(*keys)[live].clone())
             rows.append(live)
+            steps.append(torch.full_like(live, step))
             td = step_mdp(env.step(policy(td)))
             done = td.get("done").reshape(-1)
+            step += 1
     final = td.get("packed_volume").reshape(-1).float() / volume
     data = torch.cat(parts)
     episode = torch.cat(rows)
     data.set("episode", episode)
+    data.set("step", torch.cat(steps))
     data.set("final_utilization", final[episode])
     return data
+
+
+class DepartingPolicy(TensorDictModuleBase):
+    """The greedy network, but for one decision an episode taken off its first choice.
+
+    Row ``r`` departs at its decision ``departures[r]`` (its ``packed_items`` count: one
+    item is packed a decision; rows are the env's, as in :func:`policy_episodes`): it
+    places one of the network's next ``considered - 1`` feasible actions, sampled by the
+    network's probabilities renormalised over them, instead of its argmax. Every other
+    decision is the argmax. From the decision after a departure on, the episode is the
+    network's own play from a state its play does not reach: the states a search's
+    alternatives lead to (:func:`after_departures` keeps those). A row with no second
+    feasible action keeps its argmax. Runs without gradients; its generator is its own.
+
+    Args:
+        net: the network.
+        departures: ``[N]`` int64, each row's departing decision (a negative one never departs).
+        considered: the network's ``considered`` most probable actions hold the departures'
+            choices (its first excluded).
+        seed: seed of the departures' sampling.
+
+    Examples:
+        >>> from rlpack.envs import PackingEnv
+        >>> from rlpack.models import NetworkPolicy, from_env
+        >>> env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(1, 2), seed=0)
+        >>> net = from_env(env, "tiny")
+        >>> td = env.reset()
+        >>> away = DepartingPolicy(net, torch.tensor([0, -1]))(td.clone())["action"]
+        >>> greedy = NetworkPolicy(net)(td.clone())["action"]
+        >>> bool(away[0] != greedy[0]), bool(away[1] == greedy[1])
+        (True, True)
+    """
+
+    def __init__(self, net: PackingNet, departures: torch.Tensor, considered: int = 4, seed: int = 0):
+        super().__init__()
+        if int(considered) < 2:
+            raise ValueError(f"considered must be >= 2 (the argmax and an alternative), got {considered!r}")
+        self.net, self.considered = net, int(considered)
+        self.departures = departures.reshape(-1).long()
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.obs_keys = observation_keys(net)
+        self.in_keys = list(dict.fromkeys(self.obs_keys + ["action_mask"]))
+        self.in_keys.append("packed_items")
+        self.out_keys = ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get("action_mask")
+        with torch.no_grad():
+            logits = masked_logits(self.net.policy_logits(*(tensordict.get(k) for k in self.obs_keys)),
+                                   mask).float()
+        top = logits.topk(min(self.considered, logits.shape[-1]), -1)
+        alternatives = top.values[:, 1:]
+        feasible = alternatives > torch.finfo(alternatives.dtype).min / 2
+        probs = torch.where(feasible, (alternatives - top.values[:, :1]).exp(), 0.0)
+        has_one = feasible.any(-1)
+        pick = torch.multinomial(torch.where(has_one[:, None], probs, 1.0), 1,
+                                 generator=self.generator).squeeze(-1)
+        away = top.indices[:, 1:].gather(1, pick[:, None]).squeeze(-1)
+        step = tensordict.get("packed_items").reshape(-1).long()
+        depart = (self.departures.to(logits.device) == step) & has_one
+        action = torch.where(depart, away, top.indices[:, 0])
+        tensordict.set("action", torch.where(mask.any(-1), action, 0))
+        return tensordict
+
+
+def after_departures(data: TensorDictBase, departures: torch.Tensor) -> TensorDictBase:
+    """The decisions of :func:`policy_episodes` under :class:`DepartingPolicy` whose label
+    is the network's own outcome from there: those after their episode's departure, and
+    every decision of an episode that ended before its departure came.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> data = TensorDict({"episode": torch.tensor([0, 0, 0, 1, 1]),
+        ...                    "step": torch.tensor([0, 1, 2, 0, 1])}, [5])
+        >>> after_departures(data, torch.tensor([1, 5]))["step"].tolist()
+        [2, 0, 1]
+    """
+    episode, step = data.get("episode"), data.get("step")
+    depart = departures.reshape(-1).long()[episode]
+    length = torch.zeros_like(departures.reshape(-1).long()).scatter_reduce(
+        0, episode, step + 1, "amax")[episode]
+    return data[(step > depart) | (length <= depart)]
 
 
 def _value_and_target(net: PackingNet, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
