@@ -12,7 +12,13 @@ the search makes. With ``--player departures`` the network's own episodes are jo
 many more in which it departs once, at a decision drawn in ``[0, --depart-within)``, to one
 of its next ``--considered - 1`` choices (``DepartingPolicy``); of those only the decisions
 after the departure are kept (``after_departures``), so every label is still the network's
-outcome from its state, now on the states a search's alternatives lead to::
+outcome from its state, now on the states a search's alternatives lead to. With ``--player
+siblings`` each of ``--episodes`` more sequences is played ``--considered`` times, copy ``k``
+taking the network's ``k``-th choice at one drawn decision (``sibling_groups``): the copies
+share their future, so their outcomes differ by that decision alone; after the plain fit
+(on the network's episodes and the copies' later decisions) the value is fitted to the
+siblings' differences too (``fit_sibling_differences``), and the held-out siblings' ranking
+is printed before and after, and for ``--compare`` value files::
 
     python recipes/fit_value.py --cell cut1_k0_b1
     python recipes/search_sweep.py --cell cut1_k0_b1 --set "" \\
@@ -20,6 +26,7 @@ outcome from its state, now on the states a search's alternatives lead to::
     python recipes/cell_results.py --cells cut1_k0_b1 --simulations 100 --leaf-eval utilization
     python recipes/fit_value.py --cell cut1_k0_b1 --player search  # -> values/cut1_k0_b1_search.pt
     python recipes/fit_value.py --cell cut1_k0_b1 --player departures  # -> values/cut1_k0_b1_departures.pt
+    python recipes/fit_value.py --cell cut1_k0_b1 --player siblings  # -> values/cut1_k0_b1_siblings.pt
 
 It prints the held-out error before and after (and the share of the outcome's variance
 explained) and writes ``--out`` (default ``docs/results/networks/values/CELL.pt``) with
@@ -42,13 +49,14 @@ from cell_results import (CELLS, VALUE_DIR, cell_env, file_digest, item_model, s
 
 import torch  # noqa: E402
 
-from rlpack.algorithms.value_fit import (DepartingPolicy, after_departures, fit_value,  # noqa: E402
-                                         policy_episodes, value_error)
+from rlpack.algorithms.value_fit import (DepartingPolicy, after_departures, fit_sibling_differences,  # noqa: E402
+                                         fit_value, policy_episodes, sibling_error, sibling_groups,
+                                         value_error)
 from rlpack.data import make_sequences, pad_sequences  # noqa: E402
 from rlpack.envs import PackingEnv  # noqa: E402
 from rlpack.evaluation import set_threads  # noqa: E402
-from rlpack.models import (VALUE_TARGET, NetworkPolicy, PackingNet, load_network, observation_keys,
-                           save_checkpoint)  # noqa: E402
+from rlpack.models import (VALUE_TARGET, NetworkPolicy, PackingNet, load_network, load_value_network,  # noqa: E402
+                           observation_keys, save_checkpoint)
 from rlpack.models.precision import resolve_precision  # noqa: E402
 from rlpack.planners import make_mcts  # noqa: E402
 
@@ -62,7 +70,8 @@ LR = 1e-3
 LR_DECAY = 0.5  # per epoch
 CHUNK = 500  # episodes played in one batched env
 DEPART_WITHIN = 20  # --player departures: the departing decision is drawn in [0, this)
-CONSIDERED = 4  # --player departures: the network's first choice and its next three
+CONSIDERED = 4  # --player departures / siblings: the network's first choice and its next three
+DIFFERENCE_WEIGHT = 10.0  # --player siblings: the siblings' differences against the plain squared error
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -76,18 +85,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=SEED)
     p.add_argument("--out", type=pathlib.Path, default=None,
                    help="default: values/CELL.pt (values/CELL_search.pt with --player search)")
-    p.add_argument("--player", choices=["network", "search", "departures"], default="network",
+    p.add_argument("--player", choices=["network", "search", "departures", "siblings"], default="network",
                    help="who plays the episodes: the network, greedy, the cell's value-leaf search, "
-                        "or the network plus as many episodes with one departure each")
+                        "the network plus as many episodes with one departure each, or the network "
+                        "plus sibling copies of as many more (fitted to their differences too)")
     p.add_argument("--simulations", type=int, default=100, help="--player search: per decision")
     p.add_argument("--depart-within", type=int, default=DEPART_WITHIN,
                    help="--player departures: the departing decision is drawn in [0, this)")
     p.add_argument("--considered", type=int, default=CONSIDERED,
-                   help="--player departures: the departures pick among the network's next this - 1")
+                   help="--player departures: the departures pick among the network's next this - 1; "
+                        "siblings: copies a group")
+    p.add_argument("--difference-weight", type=float, default=DIFFERENCE_WEIGHT,
+                   help="--player siblings: the weight of the siblings' differences")
+    p.add_argument("--compare", type=pathlib.Path, nargs="*", default=[],
+                   help="--player siblings: value files whose held-out sibling ranking is printed too")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
     if min(args.episodes, args.valid, args.epochs, args.simulations, args.depart_within) < 1:
         p.error("--episodes, --valid, --epochs, --simulations and --depart-within must be >= 1")
+    if not args.difference_weight >= 0:
+        p.error(f"--difference-weight must be >= 0, got {args.difference_weight}")
     if args.considered < 2:
         p.error(f"--considered must be >= 2 (the network's choice and an alternative), got {args.considered}")
     return args
@@ -131,6 +148,22 @@ def departure_episodes(cell, net: PackingNet, keys: list[str], first: int, num: 
     return torch.cat(parts)
 
 
+def sibling_episodes(cell, net: PackingNet, keys: list[str], first: int, num: int, seed: int,
+                     within: int, considered: int):
+    """:func:`sibling_groups` on generated sequences ``first .. first + num - 1`` (each
+    episode's departing decision drawn uniformly in ``[0, within)``), in chunks: ``(groups, later)``."""
+    groups, later, gen = [], [], torch.Generator().manual_seed(seed)
+    for start in range(first, first + num, CHUNK):
+        seqs = make_sequences(cell.data, min(CHUNK, first + num - start), first=start, seed=seed)
+        make_env = lambda: PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs),  # noqa: E731
+                                      **cell_env(cell))
+        g, l = sibling_groups(make_env, net, keys, torch.randint(0, within, (len(seqs),), generator=gen),
+                              considered)
+        groups.append(g)
+        later.append(l)
+    return torch.cat(groups), torch.cat(later)
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     set_threads(args.threads)
@@ -156,6 +189,15 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{cell.name}: {train.shape[0]} decisions of the network's {args.episodes} episodes, "
               f"{away.shape[0]} after a departure in {args.episodes} more", flush=True)
         train = torch.cat([train, away])
+    if args.player == "siblings":  # further sequences: after the held-out ones, then their own held-out
+        groups, later = sibling_episodes(cell, net, keys, args.episodes + args.valid, args.episodes,
+                                         args.seed, args.depart_within, args.considered)
+        valid_groups, _ = sibling_episodes(cell, net, keys, 2 * args.episodes + args.valid, args.valid,
+                                           args.seed, args.depart_within, args.considered)
+        print(f"{cell.name}: {groups.shape[0]} sibling groups of {args.considered} copies "
+              f"({int(groups['present'].sum())} copies present), {later.shape[0]} later decisions",
+              flush=True)
+        train = torch.cat([train, later.select(*train.keys())])
     play_s = time.perf_counter() - t0
     before = value_error(net, valid)
     print(f"{cell.name}: {train.shape[0]} decisions to fit "
@@ -168,10 +210,26 @@ def main(argv: list[str] | None = None) -> dict:
     after = value_error(net, valid)
     print(f"{cell.name}: fit {stats['value/time_s']:.0f} s, train mse {stats['value/loss']:.5f}; "
           f"held-out mse {after['mse']:.5f}, explained {after['explained']:.3f}", flush=True)
+    siblings = {}
+    if args.player == "siblings":
+        for path in args.compare:
+            print(f"{cell.name}: held-out siblings, {path}: {_ranking(sibling_error(load_value_network(path), valid_groups))}")
+        siblings["held_out_siblings_before"] = sibling_error(net, valid_groups)
+        print(f"{cell.name}: held-out siblings after the plain fit: "
+              f"{_ranking(siblings['held_out_siblings_before'])}", flush=True)
+        siblings["siblings_fit"] = fit_sibling_differences(net, groups, epochs=args.epochs, generator=gen,
+                                                           lr_decay=LR_DECAY,
+                                                           difference_weight=args.difference_weight)
+        siblings["held_out_siblings"] = sibling_error(net, valid_groups)
+        after = value_error(net, valid)
+        print(f"{cell.name}: held-out siblings after the siblings' fit "
+              f"({siblings['siblings_fit']['value/time_s']:.0f} s): {_ranking(siblings['held_out_siblings'])}; "
+              f"held-out mse {after['mse']:.5f}, explained {after['explained']:.3f}", flush=True)
     fit = {**stats, "play_s": play_s, "player": args.player,
            **({"simulations": args.simulations} if args.player == "search" else {}),
            **({"depart_within": args.depart_within, "considered": args.considered}
-              if args.player == "departures" else {}),
+              if args.player in ("departures", "siblings") else {}),
+           **({"difference_weight": args.difference_weight, **siblings} if args.player == "siblings" else {}),
            "episodes": args.episodes, "valid_episodes": args.valid,
            "epochs": args.epochs, "batch_size": BATCH, "lr": LR, "lr_decay": LR_DECAY,
            "seed": args.seed, "held_out_before": before, "held_out": after}
@@ -180,6 +238,11 @@ def main(argv: list[str] | None = None) -> dict:
                     command=shlex.join(["python", "recipes/fit_value.py", *(argv or sys.argv[1:])]))
     print(f"wrote {out}", flush=True)
     return fit
+
+
+def _ranking(error: dict) -> str:
+    return (f"differences explained {error['explained']:.3f}, best copy agrees {error['best_agrees']:.3f} "
+            f"(the network's choice {error['network_agrees']:.3f}; {int(error['groups'])} groups)")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,11 @@ episode ends at from there, averaged over the futures the generator produces
   taken from the network's next few choices, and :func:`after_departures` keeps the
   decisions whose labels are still the network's own outcome from there (the states
   a search's alternatives lead to, which the network's own play never visits);
+* :func:`sibling_groups` plays ``K`` copies of each episode that differ in one decision
+  only (copy ``k`` takes the network's ``k``-th choice there) on the same sequence, so
+  the copies' outcomes differ by that decision alone, not by the items that follow;
+  :func:`fit_sibling_differences` fits the value to those differences between siblings,
+  the quantity a search compares, and :func:`sibling_error` measures how well it does;
 * :func:`fit_value` regresses the network's value head and its own trunk on them (mean
   squared error, Adam; the head starts at the labels' mean, :func:`start_at_mean`); the
   policy's weights do not move;
@@ -52,8 +57,8 @@ from rlpack.models import VALUE_TARGET, PackingNet, masked_logits, observation_k
 
 from .imitation import adam_epochs, check_fit_settings
 
-__all__ = ["VALUE_TARGET", "DepartingPolicy", "after_departures", "fit_value", "policy_episodes",
-           "start_at_mean", "value_error"]
+__all__ = ["VALUE_TARGET", "DepartingPolicy", "after_departures", "fit_sibling_differences", "fit_value",
+           "policy_episodes", "sibling_error", "sibling_groups", "start_at_mean", "value_error"]
 
 
 def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequence[str]) -> TensorDictBase:
@@ -111,6 +116,8 @@ class DepartingPolicy(TensorDictModuleBase):
         considered: the network's ``considered`` most probable actions hold the departures'
             choices (its first excluded).
         seed: seed of the departures' sampling.
+        choice: instead of a sample, the network's ``choice``-th most probable action
+            (0 = its argmax: no departure; a row with fewer feasible actions keeps its argmax).
 
     Examples:
         >>> from rlpack.envs import PackingEnv
@@ -124,11 +131,15 @@ class DepartingPolicy(TensorDictModuleBase):
         (True, True)
     """
 
-    def __init__(self, net: PackingNet, departures: torch.Tensor, considered: int = 4, seed: int = 0):
+    def __init__(self, net: PackingNet, departures: torch.Tensor, considered: int = 4, seed: int = 0,
+                 choice: int | None = None):
         super().__init__()
         if int(considered) < 2:
             raise ValueError(f"considered must be >= 2 (the argmax and an alternative), got {considered!r}")
+        if choice is not None and not 0 <= int(choice) < int(considered):
+            raise ValueError(f"choice must be in [0, considered={considered}), got {choice!r}")
         self.net, self.considered = net, int(considered)
+        self.choice = None if choice is None else int(choice)
         self.departures = departures.reshape(-1).long()
         self.generator = torch.Generator().manual_seed(int(seed))
         self.obs_keys = observation_keys(net)
@@ -145,9 +156,13 @@ class DepartingPolicy(TensorDictModuleBase):
         alternatives = top.values[:, 1:]
         feasible = alternatives > torch.finfo(alternatives.dtype).min / 2
         probs = torch.where(feasible, (alternatives - top.values[:, :1]).exp(), 0.0)
-        has_one = feasible.any(-1)
-        pick = torch.multinomial(torch.where(has_one[:, None], probs, 1.0), 1,
-                                 generator=self.generator).squeeze(-1)
+        if self.choice is not None:  # the choice-th, where it is feasible
+            pick = torch.full_like(top.indices[:, 0], max(self.choice - 1, 0))
+            has_one = feasible[:, pick[0]] if self.choice > 0 else torch.zeros_like(feasible[:, 0])
+        else:
+            has_one = feasible.any(-1)
+            pick = torch.multinomial(torch.where(has_one[:, None], probs, 1.0), 1,
+                                     generator=self.generator).squeeze(-1)
         away = top.indices[:, 1:].gather(1, pick[:, None]).squeeze(-1)
         step = tensordict.get("packed_items").reshape(-1).long()
         depart = (self.departures.to(logits.device) == step) & has_one
@@ -247,3 +262,140 @@ def value_error(net: PackingNet, data: TensorDictBase, batch_size: int = 1024) -
     value, target = torch.cat([p[0] for p in pairs]), torch.cat([p[1] for p in pairs])
     mse, variance = float(((value - target) ** 2).mean()), float(target.var(unbiased=False))
     return {"mse": mse, "variance": variance, "explained": 1.0 - mse / max(variance, 1e-12)}
+
+
+def sibling_groups(make_env, net: PackingNet, keys: Sequence[str], departures: torch.Tensor,
+                   considered: int = 4) -> tuple[TensorDictBase, TensorDictBase]:
+    """Siblings with one future: ``considered`` plays of each episode of ``make_env()`` (the
+    same sequences each call), copy ``k`` taking the network's ``k``-th choice at decision
+    ``departures[row]`` (:class:`DepartingPolicy` with ``choice=k``) and its argmax elsewhere.
+
+    Returns:
+        ``(groups, later)``: ``groups`` ``[E, considered]``, the copies' states right after
+        the departure (``keys``), each copy's ``final_utilization`` and ``present`` (False
+        where the copy's episode ended at the departure, the choice was infeasible, or the
+        episode ended before its departure); ``later``, every decision whose label is the
+        network's own outcome from there (:func:`after_departures` of each copy, and copy
+        0's whole episodes: copy 0 never departs), flat, for the plain fit.
+
+    Examples:
+        >>> from rlpack.envs import PackingEnv
+        >>> from rlpack.models import from_env
+        >>> make = lambda: PackingEnv(batch_size=3, bin_size=(4, 4, 4), size_range=(1, 2), seed=0)
+        >>> net = from_env(make(), "tiny")
+        >>> groups, later = sibling_groups(make, net, ["height_map", "buffer"], torch.tensor([0, 1, 2]), 3)
+        >>> groups.shape, bool(groups["present"][:, 0].all())
+        (torch.Size([3, 3]), True)
+    """
+    departures = departures.reshape(-1).long()
+    E = departures.numel()
+    play_keys = list(dict.fromkeys([*keys, "action_mask"]))
+    states, finals, presents, later = [], [], [], []
+    for k in range(int(considered)):
+        data = policy_episodes(make_env(), DepartingPolicy(net, departures, considered, choice=k), play_keys)
+        episode, step = data.get("episode"), data.get("step")
+        at = (step == departures[episode]).nonzero().squeeze(-1)  # the departing decisions
+        child = (step == departures[episode] + 1).nonzero().squeeze(-1)  # the states they lead to
+        if child.numel() == 0:
+            raise ValueError("no episode went on past its departure: draw the departures within the episodes")
+        feasible = torch.zeros(E, dtype=torch.bool)  # the k-th choice existed
+        feasible[episode[at]] = data.get("action_mask")[at].sum(-1) > k
+        present = torch.zeros(E, dtype=torch.bool)
+        present[episode[child]] = True
+        row = torch.zeros(E, dtype=torch.long)  # the child's row in ``data`` (any row where absent)
+        row[episode[child]] = child
+        final = torch.zeros(E)
+        final[episode] = data.get("final_utilization")
+        states.append(data[row].select(*keys))
+        finals.append(final)
+        presents.append(present & feasible)
+        later.append((data if k == 0 else after_departures(data, departures)).select(
+            *keys, "final_utilization", "episode", "step"))
+    groups = torch.stack(states, dim=1)
+    groups.set("final_utilization", torch.stack(finals, 1))
+    present = torch.stack(presents, 1)
+    groups.set("present", present & present[:, :1])  # a group needs the network's own choice
+    return groups, torch.cat(later)
+
+
+def _centred(x: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    """``x`` minus its mean over each group's present members (``[G, K]``; 0 where absent)."""
+    count = present.sum(-1, keepdim=True).clamp(min=1)
+    mean = (x * present).sum(-1, keepdim=True) / count
+    return torch.where(present, x - mean, 0.0)
+
+
+def _group_values(net: PackingNet, groups: TensorDictBase) -> torch.Tensor:
+    flat = groups.reshape(-1)
+    value = net.state_value(*(flat.get(k) for k in observation_keys(net)))
+    return value.reshape(groups.shape).float()
+
+
+def fit_sibling_differences(net: PackingNet, groups: TensorDictBase, epochs: int, batch_size: int = 64,
+                            lr: float = 3e-4, difference_weight: float = 10.0,
+                            generator: torch.Generator | None = None, lr_decay: float = 1.0) -> dict[str, float]:
+    """Fit ``net``'s value (its own trunk and head, in place) to siblings' outcomes: the squared
+    error of each present copy's value to its final utilisation, plus ``difference_weight``
+    times the squared error of the values' differences within a group (each centred on the
+    group's mean) to the outcomes' differences. The outcomes of siblings share their
+    future, so their differences carry the decision's effect without the items' luck.
+
+    Args:
+        net: a network with a value trunk of its own (see :func:`fit_value`), usually fitted first.
+        groups: :func:`sibling_groups`' ``groups``.
+        epochs, batch_size (groups a minibatch), lr, generator, lr_decay: as :func:`fit_value`.
+        difference_weight: the differences' weight against the plain squared error.
+
+    Returns:
+        ``value/loss`` and ``value/difference_loss`` (the last epoch's means a copy),
+        ``value/groups``, ``value/updates``, ``value/time_s``.
+    """
+    check_fit_settings(epochs, batch_size, lr_decay)
+    if net.config.shared_trunk or net.value_head is None:
+        raise ValueError("fit_sibling_differences trains a value trunk of its own: this network "
+                         + ("shares its trunk with the policy" if net.config.shared_trunk
+                            else "has no value head"))
+    if not float(difference_weight) >= 0:
+        raise ValueError(f"difference_weight must be >= 0, got {difference_weight!r}")
+    groups = groups[groups.get("present").sum(-1) >= 2].to(net.value_head.weight.device)
+
+    def batch_loss(batch: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        present = batch.get("present")
+        value, target = _group_values(net, batch), batch.get("final_utilization").float()
+        copies = present.sum().clamp(min=1)
+        plain = (((value - target) ** 2) * present).sum() / copies
+        diff = ((_centred(value, present) - _centred(target, present)) ** 2).sum() / copies
+        n = present.sum()
+        return plain + difference_weight * diff, {"loss": plain * n, "difference": diff * n, "copies": n}
+
+    t0 = time.perf_counter()
+    net.train()
+    sums, updates = adam_epochs(net.value_parameters(), groups, epochs, batch_size, lr, lr_decay,
+                                generator, batch_loss)
+    net.eval()
+    copies = max(sums.get("copies", 1.0), 1.0)
+    return {"value/loss": sums.get("loss", 0.0) / copies, "value/difference_loss": sums.get("difference", 0.0) / copies,
+            "value/groups": float(groups.shape[0]), "value/updates": float(updates),
+            "value/time_s": time.perf_counter() - t0}
+
+
+def sibling_error(net: PackingNet, groups: TensorDictBase, batch_size: int = 256) -> dict[str, float]:
+    """How well ``net``'s value ranks siblings (:func:`sibling_groups`): the squared error of
+    its centred differences against the outcomes', the share of the outcomes' difference
+    variance that explains (``explained``), and how often its best copy is the outcomes'
+    best (``best_agrees``; groups with a tie at the top count as agreeing when it picks one
+    of them), beside how often the network's own choice, copy 0, is (``network_agrees``)."""
+    groups = groups[groups.get("present").sum(-1) >= 2]
+    with torch.no_grad():
+        value = torch.cat([_group_values(net, groups[i:i + batch_size])
+                           for i in range(0, groups.shape[0], batch_size)])
+    present, target = groups.get("present"), groups.get("final_utilization").float()
+    dv, dt = _centred(value, present), _centred(target, present)
+    n = present.sum().clamp(min=1)
+    mse, variance = float(((dv - dt) ** 2).sum() / n), float((dt ** 2).sum() / n)
+    pick = torch.where(present, value, -torch.inf).argmax(-1)
+    best = torch.where(present, target, -torch.inf).amax(-1)
+    agrees = float((target.gather(1, pick[:, None]).squeeze(1) >= best).float().mean())
+    network = float((target[:, 0] >= best).float().mean())
+    return {"mse": mse, "variance": variance, "explained": 1.0 - mse / max(variance, 1e-12),
+            "best_agrees": agrees, "network_agrees": network, "groups": float(groups.shape[0])}
