@@ -9,8 +9,8 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from rlpack.algorithms.value_fit import (DepartingPolicy, after_departures, fit_value, policy_episodes,
-                                         value_error)
+from rlpack.algorithms.value_fit import (DepartingPolicy, after_departures, fit_sibling_differences, fit_value,
+                                         policy_episodes, sibling_error, sibling_groups, value_error)
 from rlpack.data import make_sequences, pad_sequences
 from rlpack.envs import PackingEnv
 from rlpack.evaluation import Dataset, evaluate
@@ -76,6 +76,57 @@ def test_departing_policy_leaves_the_argmax_once_at_its_decision_and_labels_only
     assert torch.equal(kept["final_utilization"], final[kept["episode"]])
     with pytest.raises(ValueError, match="considered must be >= 2"):
         DepartingPolicy(net, departures, considered=1)
+
+
+def test_sibling_copies_share_their_past_and_differ_by_one_choice():
+    """Copy k of an episode is the network's argmax play but for its k-th choice at the
+    row's departing decision: the copies' states agree up to it, each group holds the
+    states that choice led to, copy 0 is the network's own episode, and a copy is absent
+    where its choice did not exist or its episode ended there."""
+    seqs = _sequences(5)
+    make_env = lambda: PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **TINY)  # noqa: E731
+    net = from_env(make_env(), "tiny")
+    keys = observation_keys(net)
+    departures = torch.tensor([0, 1, 3, 2, 50])
+    groups, later = sibling_groups(make_env, net, keys, departures, considered=3)
+    assert groups.shape == (5, 3) and not groups["present"][4].any()  # row 4 never got there
+    own = policy_episodes(make_env(), NetworkPolicy(net), keys)
+    final = torch.zeros(5).index_put_((own["episode"],), own["final_utilization"])
+    assert torch.equal(groups["final_utilization"][:, 0], final)  # copy 0 is the network's play
+    checked = 0
+    for k in range(3):  # the k-th choice at the departure, by hand
+        env = make_env()
+        td = env.reset()
+        while not td["done"].all():
+            logits = masked_logits(net.policy_logits(*(td[key] for key in keys)), td["action_mask"])
+            ranked = logits.topk(3).indices
+            at = (td["packed_items"].reshape(-1) == departures) & (td["action_mask"].sum(-1) > k)
+            td = env.step(td.set("action", torch.where(at, ranked[:, k], ranked[:, 0])))["next"]
+            for row in (at & ~td["done"].reshape(-1)).nonzero().flatten().tolist():
+                assert groups["present"][row, k]
+                assert torch.equal(groups["height_map"][row, k], td["height_map"][row])
+                assert torch.equal(groups["buffer"][row, k], td["buffer"][row])
+                checked += 1
+        present = groups["present"][:, k]
+        expected = td["packed_volume"].reshape(-1).float() / 64
+        assert torch.equal(groups["final_utilization"][:, k][present], expected[present])
+    assert checked >= 10 and set(later.keys()) >= {"final_utilization", "episode", "step", *keys}
+
+
+def test_fitting_siblings_differences_ranks_them_better_on_their_own_groups():
+    seqs = make_sequences("rs", 48, seed=5, bin_size=(4, 4, 4), size_range=(1, 2), length=30)
+    make_env = lambda: PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **TINY)  # noqa: E731
+    net = from_env(make_env(), "tiny")
+    groups, _ = sibling_groups(make_env, net, observation_keys(net),
+                               torch.randint(0, 6, (48,), generator=torch.Generator().manual_seed(0)), 3)
+    before = sibling_error(net, groups)
+    stats = fit_sibling_differences(net, groups, epochs=30, batch_size=16, lr=3e-3,
+                                    generator=torch.Generator().manual_seed(0))
+    after = sibling_error(net, groups)
+    assert after["mse"] < before["mse"] and stats["value/groups"] == before["groups"]
+    assert 0.0 <= after["network_agrees"] <= 1.0 and 0.0 <= after["best_agrees"] <= 1.0
+    with pytest.raises(ValueError, match="difference_weight"):
+        fit_sibling_differences(net, groups, epochs=1, difference_weight=-1.0)
 
 
 def test_fit_moves_the_value_only_and_lowers_its_error():
@@ -238,6 +289,19 @@ def test_fit_value_recipe_can_label_the_search_own_play(tmp_path):
     assert load_value_network(out) is not None
     with pytest.raises(SystemExit):
         ns["main"](["--cell", "rs_k0_b1", "--player", "search", "--simulations", "0"])
+
+
+def test_fit_value_recipe_can_fit_siblings_differences(tmp_path, capsys):
+    ns = runpy.run_path(str(ROOT / "recipes" / "fit_value.py"), run_name="recipe")
+    out = tmp_path / "value.pt"
+    fit = ns["main"](["--cell", "cut1_k0_b1", "--player", "siblings", "--episodes", "4", "--valid", "3",
+                      "--epochs", "1", "--depart-within", "3", "--out", str(out)])
+    assert fit["player"] == "siblings" and fit["difference_weight"] == ns["DIFFERENCE_WEIGHT"]
+    assert {"held_out_siblings_before", "held_out_siblings", "siblings_fit"} <= set(fit)
+    assert "held-out siblings after the siblings' fit" in capsys.readouterr().out
+    assert load_value_network(out) is not None
+    with pytest.raises(SystemExit):
+        ns["main"](["--cell", "cut1_k0_b1", "--player", "siblings", "--difference-weight", "-1"])
 
 
 def test_fit_value_recipe_can_add_episodes_with_one_departure(tmp_path, capsys):
