@@ -384,7 +384,9 @@ def sibling_error(net: PackingNet, groups: TensorDictBase, batch_size: int = 256
     its centred differences against the outcomes', the share of the outcomes' difference
     variance that explains (``explained``), and how often its best copy is the outcomes'
     best (``best_agrees``; groups with a tie at the top count as agreeing when it picks one
-    of them), beside how often the network's own choice, copy 0, is (``network_agrees``)."""
+    of them), beside how often the network's own choice, copy 0, is (``network_agrees``), and
+    the paired difference of the two over the groups (``agrees_minus_network`` ± its
+    ``_stderr``)."""
     groups = groups[groups.get("present").sum(-1) >= 2]
     with torch.no_grad():
         value = torch.cat([_group_values(net, groups[i:i + batch_size])
@@ -395,7 +397,11 @@ def sibling_error(net: PackingNet, groups: TensorDictBase, batch_size: int = 256
     mse, variance = float(((dv - dt) ** 2).sum() / n), float((dt ** 2).sum() / n)
     pick = torch.where(present, value, -torch.inf).argmax(-1)
     best = torch.where(present, target, -torch.inf).amax(-1)
-    agrees = float((target.gather(1, pick[:, None]).squeeze(1) >= best).float().mean())
-    network = float((target[:, 0] >= best).float().mean())
+    agrees = (target.gather(1, pick[:, None]).squeeze(1) >= best).float()
+    network = (target[:, 0] >= best).float()
+    paired = agrees - network
     return {"mse": mse, "variance": variance, "explained": 1.0 - mse / max(variance, 1e-12),
-            "best_agrees": agrees, "network_agrees": network, "groups": float(groups.shape[0])}
+            "best_agrees": float(agrees.mean()), "network_agrees": float(network.mean()),
+            "agrees_minus_network": float(paired.mean()),
+            "agrees_minus_network_stderr": float(paired.std() / max(paired.numel(), 1) ** 0.5),
+            "groups": float(groups.shape[0])}
