@@ -313,3 +313,18 @@ def test_fit_value_recipe_can_add_episodes_with_one_departure(tmp_path, capsys):
     assert "after a departure" in capsys.readouterr().out and load_value_network(out) is not None
     with pytest.raises(SystemExit):
         ns["main"](["--cell", "cut1_k0_b1", "--player", "departures", "--considered", "1"])
+
+
+def test_sibling_ranking_recipe_measures_a_value_file_against_the_network(tmp_path, capsys):
+    ns = runpy.run_path(str(ROOT / "recipes" / "sibling_ranking.py"), run_name="recipe")
+    value = tmp_path / "value.pt"
+    runpy.run_path(str(ROOT / "recipes" / "fit_value.py"), run_name="recipe")["main"](
+        ["--cell", "rs_k0_b1", "--episodes", "2", "--valid", "1", "--epochs", "1", "--out", str(value)])
+    out = tmp_path / "ranking.json"
+    rows = ns["main"](["--cells", "rs_k0_b1", "--values", str(value), "--groups", "4",
+                       "--depart-within", "3", "--out", str(out)])
+    assert len(rows) == 1 and 0.0 <= rows[0]["network_agrees"] <= 1.0
+    assert "vs" in capsys.readouterr().out and out.exists()
+    assert ns["SEED"] not in (0, 1000003, 424242, 91000011)
+    with pytest.raises(SystemExit):
+        ns["main"](["--cells", "rs_k0_b1", "cut1_k0_b1", "--values", str(value)])
