@@ -97,12 +97,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "siblings: copies a group")
     p.add_argument("--difference-weight", type=float, default=DIFFERENCE_WEIGHT,
                    help="--player siblings: the weight of the siblings' differences")
+    p.add_argument("--sibling-epochs", type=int, default=None,
+                   help="--player siblings: epochs of the siblings' fit (default: --epochs)")
     p.add_argument("--compare", type=pathlib.Path, nargs="*", default=[],
                    help="--player siblings: value files whose held-out sibling ranking is printed too")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
     if min(args.episodes, args.valid, args.epochs, args.simulations, args.depart_within) < 1:
         p.error("--episodes, --valid, --epochs, --simulations and --depart-within must be >= 1")
+    if args.sibling_epochs is None:
+        args.sibling_epochs = args.epochs
+    if args.sibling_epochs < 1:
+        p.error(f"--sibling-epochs must be >= 1, got {args.sibling_epochs}")
     if not args.difference_weight >= 0:
         p.error(f"--difference-weight must be >= 0, got {args.difference_weight}")
     if args.considered < 2:
@@ -217,7 +223,7 @@ def main(argv: list[str] | None = None) -> dict:
         siblings["held_out_siblings_before"] = sibling_error(net, valid_groups)
         print(f"{cell.name}: held-out siblings after the plain fit: "
               f"{_ranking(siblings['held_out_siblings_before'])}", flush=True)
-        siblings["siblings_fit"] = fit_sibling_differences(net, groups, epochs=args.epochs, generator=gen,
+        siblings["siblings_fit"] = fit_sibling_differences(net, groups, epochs=args.sibling_epochs, generator=gen,
                                                            lr_decay=LR_DECAY,
                                                            difference_weight=args.difference_weight)
         siblings["held_out_siblings"] = sibling_error(net, valid_groups)
@@ -229,7 +235,8 @@ def main(argv: list[str] | None = None) -> dict:
            **({"simulations": args.simulations} if args.player == "search" else {}),
            **({"depart_within": args.depart_within, "considered": args.considered}
               if args.player in ("departures", "siblings") else {}),
-           **({"difference_weight": args.difference_weight, **siblings} if args.player == "siblings" else {}),
+           **({"difference_weight": args.difference_weight, "sibling_epochs": args.sibling_epochs, **siblings}
+              if args.player == "siblings" else {}),
            "episodes": args.episodes, "valid_episodes": args.valid,
            "epochs": args.epochs, "batch_size": BATCH, "lr": LR, "lr_decay": LR_DECAY,
            "seed": args.seed, "held_out_before": before, "held_out": after}

@@ -297,7 +297,7 @@ def test_fit_value_recipe_can_fit_siblings_differences(tmp_path, capsys):
     fit = ns["main"](["--cell", "cut1_k0_b1", "--player", "siblings", "--episodes", "4", "--valid", "3",
                       "--epochs", "1", "--depart-within", "3", "--out", str(out)])
     assert fit["player"] == "siblings" and fit["difference_weight"] == ns["DIFFERENCE_WEIGHT"]
-    assert {"held_out_siblings_before", "held_out_siblings", "siblings_fit"} <= set(fit)
+    assert {"held_out_siblings_before", "held_out_siblings", "siblings_fit"} <= set(fit) and fit["sibling_epochs"] == 1
     assert "held-out siblings after the siblings' fit" in capsys.readouterr().out
     assert load_value_network(out) is not None
     with pytest.raises(SystemExit):
