@@ -84,7 +84,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--epochs", type=int, default=EPOCHS)
     p.add_argument("--seed", type=int, default=SEED)
     p.add_argument("--out", type=pathlib.Path, default=None,
-                   help="default: values/CELL.pt (values/CELL_search.pt with --player search)")
+                   help="default: values/CELL.pt (values/CELL_PLAYER.pt with another --player)")
     p.add_argument("--player", choices=["network", "search", "departures", "siblings"], default="network",
                    help="who plays the episodes: the network, greedy, the cell's value-leaf search, "
                         "the network plus as many episodes with one departure each, or the network "
@@ -129,13 +129,21 @@ def with_fresh_value(net: PackingNet, seed: int) -> PackingNet:
     return full
 
 
+def chunk_envs(cell, first: int, num: int, seed: int):
+    """Generated sequences ``first .. first + num - 1`` of the cell's data set, in chunks of
+    :data:`CHUNK`: for each, a callable making a fresh env of that chunk (the same sequences
+    each call)."""
+    for start in range(first, first + num, CHUNK):
+        seqs = pad_sequences(make_sequences(cell.data, min(CHUNK, first + num - start), first=start, seed=seed))
+        yield lambda seqs=seqs: PackingEnv(batch_size=len(seqs), sequences=seqs, **cell_env(cell))
+
+
 def episodes(cell, make_policy, keys: list[str], first: int, num: int, seed: int):
     """``policy_episodes`` of ``make_policy(env)`` on generated sequences ``first .. first +
     num - 1``, in chunks (one env a chunk)."""
     parts = []
-    for start in range(first, first + num, CHUNK):
-        seqs = make_sequences(cell.data, min(CHUNK, first + num - start), first=start, seed=seed)
-        env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **cell_env(cell))
+    for make_env in chunk_envs(cell, first, num, seed):
+        env = make_env()
         parts.append(policy_episodes(env, make_policy(env), keys))
     return torch.cat(parts)
 
@@ -145,11 +153,10 @@ def departure_episodes(cell, net: PackingNet, keys: list[str], first: int, num: 
     """The decisions after one departure an episode (:class:`DepartingPolicy`, each episode's
     decision drawn uniformly in ``[0, within)``), on generated sequences ``first ..``."""
     parts, gen = [], torch.Generator().manual_seed(seed)
-    for start in range(first, first + num, CHUNK):
-        seqs = make_sequences(cell.data, min(CHUNK, first + num - start), first=start, seed=seed)
-        env = PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **cell_env(cell))
-        departures = torch.randint(0, within, (len(seqs),), generator=gen)
-        policy = DepartingPolicy(net, departures, considered=considered, seed=seed + start)
+    for i, make_env in enumerate(chunk_envs(cell, first, num, seed)):
+        env = make_env()
+        departures = torch.randint(0, within, env.batch_size, generator=gen)
+        policy = DepartingPolicy(net, departures, considered=considered, seed=seed + first + i * CHUNK)
         parts.append(after_departures(policy_episodes(env, policy, keys), departures))
     return torch.cat(parts)
 
@@ -159,14 +166,11 @@ def sibling_episodes(cell, net: PackingNet, keys: list[str], first: int, num: in
     """:func:`sibling_groups` on generated sequences ``first .. first + num - 1`` (each
     episode's departing decision drawn uniformly in ``[0, within)``), in chunks: ``(groups, later)``."""
     groups, later, gen = [], [], torch.Generator().manual_seed(seed)
-    for start in range(first, first + num, CHUNK):
-        seqs = make_sequences(cell.data, min(CHUNK, first + num - start), first=start, seed=seed)
-        make_env = lambda: PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs),  # noqa: E731
-                                      **cell_env(cell))
-        g, l = sibling_groups(make_env, net, keys, torch.randint(0, within, (len(seqs),), generator=gen),
-                              considered)
-        groups.append(g)
-        later.append(l)
+    for make_env in chunk_envs(cell, first, num, seed):
+        departures = torch.randint(0, within, make_env().batch_size, generator=gen)
+        chunk_groups, chunk_later = sibling_groups(make_env, net, keys, departures, considered)
+        groups.append(chunk_groups)
+        later.append(chunk_later)
     return torch.cat(groups), torch.cat(later)
 
 
