@@ -280,11 +280,17 @@ def test_fit_value_recipe_writes_a_value_file_the_search_reads(tmp_path, capsys)
     assert ns["SEED"] not in (0, 1000003, 424242)  # neither training's, held-out's nor the sweep's
 
 
-def test_fit_value_recipe_can_label_the_search_own_play(tmp_path):
+def _fit_recipe(tmp_path, *args: str):
+    """``recipes/fit_value.py`` with ``args`` and one epoch into ``tmp_path``: (its namespace,
+    its figures, the file it wrote)."""
     ns = runpy.run_path(str(ROOT / "recipes" / "fit_value.py"), run_name="recipe")
     out = tmp_path / "value.pt"
-    fit = ns["main"](["--cell", "rs_k0_b1", "--player", "search", "--simulations", "2",
-                      "--episodes", "1", "--valid", "1", "--epochs", "1", "--out", str(out)])
+    return ns, ns["main"]([*args, "--epochs", "1", "--out", str(out)]), out
+
+
+def test_fit_value_recipe_can_label_the_search_own_play(tmp_path):
+    ns, fit, out = _fit_recipe(tmp_path, "--cell", "rs_k0_b1", "--player", "search", "--simulations", "2",
+                               "--episodes", "1", "--valid", "1")
     assert fit["player"] == "search" and fit["simulations"] == 2
     assert load_value_network(out) is not None
     with pytest.raises(SystemExit):
@@ -292,10 +298,8 @@ def test_fit_value_recipe_can_label_the_search_own_play(tmp_path):
 
 
 def test_fit_value_recipe_can_fit_siblings_differences(tmp_path, capsys):
-    ns = runpy.run_path(str(ROOT / "recipes" / "fit_value.py"), run_name="recipe")
-    out = tmp_path / "value.pt"
-    fit = ns["main"](["--cell", "cut1_k0_b1", "--player", "siblings", "--episodes", "4", "--valid", "3",
-                      "--epochs", "1", "--depart-within", "3", "--out", str(out)])
+    ns, fit, out = _fit_recipe(tmp_path, "--cell", "cut1_k0_b1", "--player", "siblings", "--episodes", "4",
+                               "--valid", "3", "--depart-within", "3")
     assert fit["player"] == "siblings" and fit["difference_weight"] == ns["DIFFERENCE_WEIGHT"]
     assert {"held_out_siblings_before", "held_out_siblings", "siblings_fit"} <= set(fit) and fit["sibling_epochs"] == 1
     assert "held-out siblings after the siblings' fit" in capsys.readouterr().out
@@ -305,10 +309,8 @@ def test_fit_value_recipe_can_fit_siblings_differences(tmp_path, capsys):
 
 
 def test_fit_value_recipe_can_add_episodes_with_one_departure(tmp_path, capsys):
-    ns = runpy.run_path(str(ROOT / "recipes" / "fit_value.py"), run_name="recipe")
-    out = tmp_path / "value.pt"
-    fit = ns["main"](["--cell", "cut1_k0_b1", "--player", "departures", "--episodes", "3", "--valid", "1",
-                      "--epochs", "1", "--depart-within", "4", "--out", str(out)])
+    ns, fit, out = _fit_recipe(tmp_path, "--cell", "cut1_k0_b1", "--player", "departures", "--episodes", "3",
+                               "--valid", "1", "--depart-within", "4")
     assert fit["player"] == "departures" and (fit["depart_within"], fit["considered"]) == (4, 4)
     assert "after a departure" in capsys.readouterr().out and load_value_network(out) is not None
     with pytest.raises(SystemExit):

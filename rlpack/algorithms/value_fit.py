@@ -153,17 +153,14 @@ class DepartingPolicy(TensorDictModuleBase):
             logits = masked_logits(self.net.policy_logits(*(tensordict.get(k) for k in self.obs_keys)),
                                    mask).float()
         top = logits.topk(min(self.considered, logits.shape[-1]), -1)
-        alternatives = top.values[:, 1:]
-        feasible = alternatives > torch.finfo(alternatives.dtype).min / 2
-        probs = torch.where(feasible, (alternatives - top.values[:, :1]).exp(), 0.0)
-        if self.choice is not None:  # the choice-th, where it is feasible
-            pick = torch.full_like(top.indices[:, 0], max(self.choice - 1, 0))
-            has_one = feasible[:, pick[0]] if self.choice > 0 else torch.zeros_like(feasible[:, 0])
-        else:
-            has_one = feasible.any(-1)
-            pick = torch.multinomial(torch.where(has_one[:, None], probs, 1.0), 1,
-                                     generator=self.generator).squeeze(-1)
-        away = top.indices[:, 1:].gather(1, pick[:, None]).squeeze(-1)
+        feasible = top.values > torch.finfo(top.values.dtype).min / 2  # [N, considered], ranked
+        if self.choice is not None:  # the choice-th, where it is feasible (0: the argmax itself)
+            away, has_one = top.indices[:, self.choice], feasible[:, self.choice] & (self.choice > 0)
+        else:  # a sample of the alternatives by the network's probabilities, renormalised
+            has_one = feasible[:, 1:].any(-1)
+            probs = torch.where(feasible[:, 1:], (top.values[:, 1:] - top.values[:, :1]).exp(), 0.0)
+            pick = torch.multinomial(torch.where(has_one[:, None], probs, 1.0), 1, generator=self.generator)
+            away = top.indices[:, 1:].gather(1, pick).squeeze(-1)
         step = tensordict.get("packed_items").reshape(-1).long()
         depart = (self.departures.to(logits.device) == step) & has_one
         action = torch.where(depart, away, top.indices[:, 0])
