@@ -74,8 +74,8 @@ from . import kernels
 from .halving import considered_mask, halving_action, halving_select, row_schedules
 from .items import ItemModel, hidden_count, seen_volume, simulated_sequence, visible_sequence
 from .rollout import EnvModel, LogitsPolicy, make_rollout_policy, masked_logits, rollout, value_scores
-from .tree import (Tree, backward, empty_tree, expand, merge_worlds, reset_tree, root_action,
-                   root_policy, select_action)
+from .tree import (Tree, backward, empty_tree, expand, guarded_action, merge_worlds, reset_tree,
+                   root_action, root_policy, select_action)
 
 OBSERVATION_KEYS = ("height_map", "buffer", "action_mask", "packed_items", "packed_volume", "cursor")
 HIDDEN_KEYS = ("sequence", "buffer_index", "sequence_id")
@@ -127,6 +127,10 @@ class MCTS(TensorDictModuleBase):
             Torch backend only.
         considered_actions: ``m`` of ``"halving"``.
         q_scale: ``"halving"`` scores ``log p(a) + q_scale * Q(a)``.
+        switch_margin: 0 (the paper's): play the chosen root action. ``> 0`` (greedy
+            choice only): play it only if its root ``Q`` is at least this much (a share of
+            the bin: 0.01 = one point of utilisation) above the ``Q`` of the prior's top
+            action, else the prior's top action (:func:`~rlpack.planners.tree.guarded_action`).
         heuristic_prior: without ``prior_net``, prior mass on the baseline heuristic's action.
         dirichlet_alpha: root Dirichlet noise concentration (0 = no noise).
         dirichlet_fraction: weight of the noise in the root prior.
@@ -174,6 +178,7 @@ class MCTS(TensorDictModuleBase):
         root_selection: str = "puct",
         considered_actions: int = 8,
         q_scale: float = 100.0,
+        switch_margin: float = 0.0,
         heuristic_prior: float = 0.5,
         dirichlet_alpha: float = 0.0,
         dirichlet_fraction: float = 0.25,
@@ -218,6 +223,9 @@ class MCTS(TensorDictModuleBase):
         if int(considered_actions) < 1 or not float(q_scale) >= 0:
             raise ValueError(f"need considered_actions >= 1 and q_scale >= 0, got "
                              f"{considered_actions!r}, {q_scale!r}")
+        if not float(switch_margin) >= 0 or (float(switch_margin) and float(temperature)):
+            raise ValueError(f"switch_margin must be >= 0, and 0 when temperature > 0 (it guards "
+                             f"the greedy choice); got {switch_margin!r} at temperature {temperature!r}")
         if root_selection == "halving" and backend == "numba":
             raise ValueError("root_selection='halving' runs on the torch backend only")
         if backend not in ("auto", "numba", "torch"):
@@ -240,6 +248,7 @@ class MCTS(TensorDictModuleBase):
         self.root_selection = root_selection
         self.considered_actions = int(considered_actions)
         self.q_scale = float(q_scale)
+        self.switch_margin = float(switch_margin)
         self.heuristic_prior = float(heuristic_prior)
         self.dirichlet_alpha = float(dirichlet_alpha)
         self.dirichlet_fraction = float(dirichlet_fraction)
@@ -331,6 +340,8 @@ class MCTS(TensorDictModuleBase):
                 chosen = halving_action(tree, self._considered(tree, mask[rows]), self.q_scale)
             else:
                 chosen = root_action(tree, self.temperature, self.device_generator)
+            if self.switch_margin:
+                chosen = guarded_action(tree, chosen, self.switch_margin)
             action[rows] = chosen.to(home)
             policy[rows] = root_policy(tree).to(home)
             value[rows] = tree.node_values[:, 0].float().to(home)

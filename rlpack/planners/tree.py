@@ -190,6 +190,29 @@ def root_action(tree: Tree, temperature: float = 0.0, generator: torch.Generator
     return q.argmax(-1)
 
 
+def guarded_action(tree: Tree, action: Tensor, margin: float) -> Tensor:
+    """``action [N]``, unless its root ``Q`` is less than ``margin`` above the ``Q`` of the
+    root prior's top action: then that top action (the network's own choice, for a
+    search whose prior is a network and no root noise).
+
+    A search's most visited action often differs from its prior's by less than its
+    leaves' noise; the guard keeps only the departures its scores back by ``margin``.
+
+    Examples:
+        >>> tree = empty_tree(2, 2, 3)
+        >>> tree.children_prior[:, 0] = torch.tensor([0.6, 0.3, 0.1], dtype=torch.float64)
+        >>> tree.children_index[:, 0, :2] = torch.tensor([1, 2], dtype=torch.int32)
+        >>> tree.node_values[:, 1:] = torch.tensor([[0.0, 0.005], [0.0, 0.02]], dtype=torch.float64)
+        >>> guarded_action(tree, torch.tensor([1, 1]), 0.01).tolist()
+        [0, 1]
+    """
+    rows = torch.arange(action.shape[0], device=action.device)
+    q = children_q(tree, torch.zeros_like(rows))
+    top = tree.children_prior[:, 0].argmax(-1)
+    backed = q[rows, action] >= q[rows, top] + float(margin)
+    return torch.where(backed, action, top)
+
+
 def merge_worlds(tree: Tree, worlds: int) -> Tree:
     """One root-level tree per group of ``worlds`` consecutive rows (a determinized search's
     trees of one decision): root visits summed, each root action's value the visit-weighted
