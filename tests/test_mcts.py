@@ -503,3 +503,25 @@ def test_prior_temperature_flattens_the_network_prior():
         MCTS(env, prior_net=net, rollout_policy="prior", prior_temperature=0.0)
     with pytest.raises(ValueError, match="prior_temperature needs a prior_net"):
         MCTS(env, prior_temperature=2.0)
+
+
+def test_switch_margin_keeps_the_prior_top_unless_the_search_backs_its_move():
+    """With a margin no score can reach the search plays its prior's top action; with 0 it
+    plays its most visited one; the margin guards the greedy choice only."""
+    from tensordict.nn import TensorDictModule
+
+    env = PackingEnv(batch_size=3, bin_size=(5, 5, 4), generator="rs", size_range=(2, 3), seed=2)
+    td = env.reset()
+    row = torch.linspace(0.0, 1.0, env.num_actions)  # a flat prior: the search departs often
+    net = TensorDictModule(lambda m: row.expand(m.shape[0], -1).clone(), in_keys=["action_mask"],
+                           out_keys=["logits"])
+    top = torch.where(td["action_mask"], row, float("-inf")).argmax(-1)
+    kwargs = dict(simulations=16, prior_net=net, rollout_policy="first-fit", oracle=True, seed=0)
+    free = MCTS(env, **kwargs)(td.clone())
+    guarded = MCTS(env, switch_margin=2.0, **kwargs)(td.clone())  # scores lie in [-1, 1]
+    assert torch.equal(guarded["action"], top)
+    assert torch.equal(guarded["mcts_policy"], free["mcts_policy"])  # the search itself is the same
+    assert not torch.equal(free["action"], top)
+    for bad in (dict(switch_margin=-0.1), dict(switch_margin=0.01, temperature=1.0)):
+        with pytest.raises(ValueError, match="switch_margin"):
+            MCTS(env, **bad)
