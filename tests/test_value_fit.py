@@ -85,6 +85,7 @@ def test_sibling_copies_share_their_past_and_differ_by_one_choice():
     where its choice did not exist or its episode ended there."""
     seqs = _sequences(5)
     make_env = lambda: PackingEnv(batch_size=len(seqs), sequences=pad_sequences(seqs), **TINY)  # noqa: E731
+    torch.manual_seed(1)  # the network's weights: the same whatever ran before
     net = from_env(make_env(), "tiny")
     keys = observation_keys(net)
     departures = torch.tensor([0, 1, 3, 2, 50])
@@ -93,7 +94,7 @@ def test_sibling_copies_share_their_past_and_differ_by_one_choice():
     own = policy_episodes(make_env(), NetworkPolicy(net), keys)
     final = torch.zeros(5).index_put_((own["episode"],), own["final_utilization"])
     assert torch.equal(groups["final_utilization"][:, 0], final)  # copy 0 is the network's play
-    checked = 0
+    checked, own_went_on = 0, set()  # a group needs the network's own choice (copy 0) to go on
     for k in range(3):  # the k-th choice at the departure, by hand
         env = make_env()
         td = env.reset()
@@ -103,7 +104,10 @@ def test_sibling_copies_share_their_past_and_differ_by_one_choice():
             at = (td["packed_items"].reshape(-1) == departures) & (td["action_mask"].sum(-1) > k)
             td = env.step(td.set("action", torch.where(at, ranked[:, k], ranked[:, 0])))["next"]
             for row in (at & ~td["done"].reshape(-1)).nonzero().flatten().tolist():
-                assert groups["present"][row, k]
+                own_went_on |= {row} if k == 0 else set()
+                assert bool(groups["present"][row, k]) == (row in own_went_on)
+                if row not in own_went_on:
+                    continue
                 assert torch.equal(groups["height_map"][row, k], td["height_map"][row])
                 assert torch.equal(groups["buffer"][row, k], td["buffer"][row])
                 checked += 1
@@ -330,3 +334,4 @@ def test_sibling_ranking_recipe_measures_a_value_file_against_the_network(tmp_pa
     assert ns["SEED"] not in (0, 1000003, 424242, 91000011)
     with pytest.raises(SystemExit):
         ns["main"](["--cells", "rs_k0_b1", "cut1_k0_b1", "--values", str(value)])
+

@@ -50,7 +50,9 @@ class TeacherLabels(TensorDictModuleBase):
     """``actor`` moves; ``teacher``'s move at the same state is written as ``teacher_action``.
 
     Both read the same observation (the teacher a shallow copy, so nothing it writes
-    but its action survives); no gradients.
+    but its ``label_keys`` survives); no gradients. Each of ``label_keys`` the teacher
+    writes is kept as ``teacher_<key>`` (a search's ``mcts_policy``, say: the visit
+    distribution a distillation fits).
 
     Examples:
         >>> from rlpack.envs import PackingEnv
@@ -61,17 +63,21 @@ class TeacherLabels(TensorDictModuleBase):
         True
     """
 
-    def __init__(self, actor: TensorDictModuleBase, teacher: TensorDictModuleBase):
+    def __init__(self, actor: TensorDictModuleBase, teacher: TensorDictModuleBase,
+                 label_keys: tuple[str, ...] = ("action",)):
         super().__init__()
         self.actor, self.teacher = actor, teacher
+        self.label_keys = tuple(label_keys)
         self.in_keys = list(dict.fromkeys([*actor.in_keys, *teacher.in_keys]))
-        self.out_keys = ["action", "teacher_action"]
+        self.out_keys = ["action", *(f"teacher_{key}" for key in self.label_keys)]
 
     @torch.no_grad()
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        label = self.teacher(td.copy()).get("action")
+        taught = self.teacher(td.copy())
+        labels = {key: taught.get(key) for key in self.label_keys}
         td = self.actor(td)
-        td.set("teacher_action", label)
+        for key, value in labels.items():
+            td.set(f"teacher_{key}", value)
         return td
 
 
@@ -161,8 +167,8 @@ def adam_epochs(parameters, data: TensorDictBase, epochs: int, batch_size: int, 
 
 def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: int = 256,
                lr: float = 1e-3, generator: torch.Generator | None = None,
-               lr_decay: float = 1.0) -> dict[str, float]:
-    """Minimise the masked cross-entropy of ``net``'s policy to ``data["action"]``.
+               lr_decay: float = 1.0, target: str = "action") -> dict[str, float]:
+    """Minimise the masked cross-entropy of ``net``'s policy to ``data[target]``.
 
     Args:
         net: the network (its policy trunk and head are trained in place).
@@ -172,21 +178,34 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
         lr: Adam's learning rate (a fresh optimiser: the caller's schedule is untouched).
         generator: shuffling RNG (default: torch's global one).
         lr_decay: the learning rate's factor after each epoch (1 = constant).
+        target: ``"action"`` (the teacher's moves, one index a state) or the key of a
+            distribution over the actions ``[T, A]`` (a search's visits, ``mcts_policy``),
+            fitted as a soft target: ``-sum_a pi(a) log p(a)``.
 
     Returns:
-        ``pretrain/loss`` and ``pretrain/accuracy`` (agreement with the teacher) of the
-        last epoch, ``pretrain/samples``, ``pretrain/updates`` and ``pretrain/time_s``.
+        ``pretrain/loss`` and ``pretrain/accuracy`` (agreement with the teacher: the
+        target's most likely action) of the last epoch, ``pretrain/samples``,
+        ``pretrain/updates`` and ``pretrain/time_s``.
     """
     check_fit_settings(epochs, batch_size, lr_decay)
+    if target not in data.keys():
+        raise ValueError(f"fit_policy target {target!r} is not a key of the data ({sorted(data.keys())})")
     keys = observation_keys(net)
     data = data.to(net.policy_head.weight.device)
+    soft = data.get(target).dim() == 2
 
     def batch_loss(batch: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
         logits = masked_logits(net.policy_logits(*(batch.get(k) for k in keys)),
                                batch.get("action_mask"))
-        target = batch.get("action").reshape(-1).long()
-        loss = torch.nn.functional.cross_entropy(logits, target)
-        return loss, {"loss": loss * len(target), "hits": (logits.argmax(-1) == target).sum()}
+        if soft:
+            pi = batch.get(target).float()
+            log_p = torch.log_softmax(logits.float(), -1).masked_fill(pi == 0, 0.0)  # -inf x 0
+            loss = -(pi * log_p).sum(-1).mean()
+            wanted = pi.argmax(-1)
+        else:
+            wanted = batch.get(target).reshape(-1).long()
+            loss = torch.nn.functional.cross_entropy(logits, wanted)
+        return loss, {"loss": loss * len(wanted), "hits": (logits.argmax(-1) == wanted).sum()}
 
     t0, n = time.perf_counter(), data.shape[0]
     sums, updates = adam_epochs(net.policy_parameters(), data, epochs, batch_size, lr, lr_decay,

@@ -1,0 +1,189 @@
+"""Distil a cell's value-leaf search into its network: the paper's search loop, offline.
+
+The cell's committed network plays greedily on generated training sequences; at every
+state it reaches, the tables' value-leaf search (non-oracle, ``--simulations`` a decision,
+its leaves scored by the cell's value file) labels the state with its root visit
+distribution (DAgger, Ross et al. 2011: the states are the network's own; the paper's
+Eq. 2 fits the network's policy to the search's visits). Labels are written a chunk of
+episodes at a time (``RUN/labels/chunk_NNNN.pt``, atomically), so a stopped collection
+goes on with ``--resume`` and nothing collected is lost. Then the network's policy is
+fitted to the visits (``fit_policy(target="mcts_policy")``), an epoch at a time; after
+each epoch the network is scored greedily on held-out generated sequences (the training
+runs' held-out seed, never a test file), and the best of the start and the epochs is
+written as ``RUN/network_best.pt``, only when an epoch beats the start::
+
+    python recipes/distill_search.py --cell rs_k1_b1 --episodes 640 --collect-minutes 60
+    python recipes/distill_search.py --cell rs_k1_b1 --resume --collect-minutes 0  # fit again
+
+A candidate is then judged like any other (``docs/training.md``): paired against the
+committed network on fresh generated sequences (``recipes/evaluate.py --against``) and
+adopted with ``recipes/adopt_network.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import pathlib
+import shlex
+import sys
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
+
+from cell_results import CELLS, cell_env, file_digest, item_model, search_kwargs, value_file  # noqa: E402
+
+import torch  # noqa: E402
+from torchrl.envs.utils import step_mdp  # noqa: E402
+
+from rlpack.algorithms.imitation import TeacherLabels, fit_policy  # noqa: E402
+from rlpack.atomic import write_json  # noqa: E402
+from rlpack.data import make_sequences, pad_sequences  # noqa: E402
+from rlpack.envs import PackingEnv  # noqa: E402
+from rlpack.evaluation import evaluate, load_dataset, set_threads  # noqa: E402
+from rlpack.models import NetworkPolicy, load_network, observation_keys, save_checkpoint  # noqa: E402
+from rlpack.models.precision import resolve_precision  # noqa: E402
+from rlpack.planners import make_mcts  # noqa: E402
+
+# ---------------------------------------------------------------- config
+SEED = 37  # generated training sequences: a training seed no run has used (0..36 are spent)
+EVAL_SEED = 1_000_003  # the training runs' held-out generated sequences (selection only)
+EVAL_NUM = 200
+SIMULATIONS = 1000  # the tables' value-leaf budget at b=1
+CHUNK = 32  # episodes searched side by side, and written, at a time
+EPOCHS = 4
+BATCH = 256
+LR = 1e-4
+LR_DECAY = 0.7  # per epoch
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cell", required=True, choices=list(CELLS))
+    p.add_argument("--episodes", type=int, default=640, help="episodes to label in all")
+    p.add_argument("--collect-minutes", type=float, default=60.0,
+                   help="stop labelling after the chunk that passes this (0: fit what is there)")
+    p.add_argument("--simulations", type=int, default=SIMULATIONS)
+    p.add_argument("--chunk", type=int, default=CHUNK, help="episodes searched side by side and written at a time")
+    p.add_argument("--eval-num", type=int, default=EVAL_NUM, help="held-out generated sequences")
+    p.add_argument("--epochs", type=int, default=EPOCHS)
+    p.add_argument("--lr", type=float, default=LR)
+    p.add_argument("--seed", type=int, default=SEED)
+    p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default runs/distill_CELL")
+    p.add_argument("--resume", action="store_true", help="keep the chunks already in the run")
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    if args.chunk < 1 or args.episodes < args.chunk or args.episodes % args.chunk:
+        p.error(f"--episodes must be a positive multiple of --chunk {args.chunk}, got {args.episodes}")
+    if min(args.epochs, args.simulations, args.eval_num) < 1 or args.lr <= 0:
+        p.error("--epochs, --simulations and --eval-num must be >= 1 and --lr > 0")
+    return args
+
+
+def label_chunk(cell, net, planner: dict, keys: list[str], first: int, num: int, seed: int):
+    """The network's greedy episodes on generated sequences ``first .. first + num - 1``,
+    every state labelled by the search: ``keys``, ``action_mask``, ``mcts_policy`` (the
+    search's visits) and ``search_action`` (its move), flat over the states."""
+    seqs = pad_sequences(make_sequences(cell.data, num, first=first, seed=seed))
+    env = PackingEnv(batch_size=num, sequences=seqs, **cell_env(cell))
+    labeller = TeacherLabels(NetworkPolicy(net), make_mcts(env, **planner),
+                             label_keys=("action", "mcts_policy"))
+    parts = []
+    with torch.no_grad():
+        td = env.reset()
+        done = td.get("done").reshape(-1)
+        while not bool(done.all()):
+            live = (~done).nonzero().squeeze(-1)
+            td = labeller(td)
+            step = td.select(*keys, "action_mask")[live].clone()
+            step.set("mcts_policy", td.get("teacher_mcts_policy")[live].clone())
+            step.set("search_action", td.get("teacher_action")[live].clone())
+            step.set("network_action", td.get("action")[live].clone())
+            parts.append(step)
+            td = step_mdp(env.step(td))
+            done = td.get("done").reshape(-1)
+    return torch.cat(parts)
+
+
+def held_out(cell, net, num: int) -> float:
+    """Mean utilisation of ``net``, greedy, on ``num`` held-out generated sequences."""
+    data = load_dataset(cell.data, 1, num, seed=EVAL_SEED)
+    return float(evaluate(NetworkPolicy(net), data, **cell_env(cell)).summary()["mean"]["utilization"])
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    set_threads(args.threads)
+    cell = CELLS[args.cell]
+    run = args.run_dir or pathlib.Path("runs") / f"distill_{cell.name}"
+    labels = run / "labels"
+    if labels.is_dir() and any(labels.glob("chunk_*.pt")) and not args.resume:
+        raise SystemExit(f"{labels} already holds chunks: pass --resume to keep them, or another --run-dir")
+    labels.mkdir(parents=True, exist_ok=True)
+    source = cell.network_path
+    net = load_network(source).set_precision(resolve_precision("auto"))
+    keys = observation_keys(net)
+    planner = search_kwargs(cell, source, args.simulations, item_model(cell, "training"),
+                            leaf_eval="utilization", value_checkpoint=str(value_file(cell, source)))
+
+    meta = {"cell": cell.name, "network_sha256": file_digest(source), "simulations": args.simulations,
+            "chunk": args.chunk, "seed": args.seed}
+    meta_path = labels / "labels.json"
+    if meta_path.exists() and json.loads(meta_path.read_text()) != meta:
+        raise SystemExit(f"{labels} was labelled with {meta_path.read_text()}; this run asks for {meta}: "
+                         f"pass the same settings, or another --run-dir")
+    write_json(meta_path, meta)
+
+    t0 = time.perf_counter()
+    for index in range(args.episodes // args.chunk):
+        path = labels / f"chunk_{index:04d}.pt"
+        if path.exists():
+            continue
+        if time.perf_counter() - t0 > 60 * args.collect_minutes:
+            break
+        data = label_chunk(cell, net, planner, keys, index * args.chunk, args.chunk, args.seed)
+        tmp = path.with_suffix(".tmp")
+        torch.save(data, tmp)
+        tmp.replace(path)
+        agree = float((data["search_action"] == data["network_action"]).float().mean())
+        print(f"{cell.name}: chunk {index}: {data.shape[0]} states, the search agrees with the "
+              f"network at {agree:.3f}, {(time.perf_counter() - t0) / 60:.1f} min", flush=True)
+    chunks = sorted(labels.glob("chunk_*.pt"))
+    if not chunks:
+        raise SystemExit(f"no labels in {labels} to fit")
+    data = torch.cat([torch.load(c, weights_only=False) for c in chunks])
+    agree = float((data["search_action"] == data["network_action"]).float().mean())
+    print(f"{cell.name}: fitting {data.shape[0]} states of {len(chunks) * args.chunk} episodes "
+          f"(the search agrees with the network at {agree:.3f})", flush=True)
+
+    start = held_out(cell, net, args.eval_num)
+    print(f"{cell.name}: held-out start {100 * start:.2f}%", flush=True)
+    fitted, best, best_epoch, curve = copy.deepcopy(net), start, 0, [start]
+    gen = torch.Generator().manual_seed(args.seed)
+    for epoch in range(1, args.epochs + 1):
+        stats = fit_policy(fitted, data, epochs=1, batch_size=BATCH, lr=args.lr * LR_DECAY ** (epoch - 1),
+                           generator=gen, target="mcts_policy")
+        score = held_out(cell, fitted, args.eval_num)
+        curve.append(score)
+        print(f"{cell.name}: epoch {epoch}: loss {stats['pretrain/loss']:.4f}, agrees with the "
+              f"search's top {stats['pretrain/accuracy']:.3f}; held-out {100 * score:.2f}%", flush=True)
+        if score > best:
+            best, best_epoch = score, epoch
+            save_checkpoint(run / "network_best.pt", copy.deepcopy(fitted).set_precision(None),
+                            init_network=str(source), init_network_sha256=file_digest(source),
+                            distilled={"simulations": args.simulations, "states": int(data.shape[0]),
+                                       "episodes": len(chunks) * args.chunk, "epoch": epoch, "lr": args.lr,
+                                       "seed": args.seed, "held_out": score, "held_out_start": start},
+                            command=shlex.join(["python", "recipes/distill_search.py", *(argv or sys.argv[1:])]))
+    summary = {"cell": cell.name, "network": str(source), "simulations": args.simulations,
+               "states": int(data.shape[0]), "episodes": len(chunks) * args.chunk, "search_agrees": agree,
+               "held_out_curve": curve, "best_epoch": best_epoch, "lr": args.lr, "lr_decay": LR_DECAY,
+               "collect_minutes": round((time.perf_counter() - t0) / 60, 1)}
+    write_json(run / "distill.json", summary)
+    print(json.dumps(summary), flush=True)
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""Tests of the search's distillation: the teacher's visits as labels, a soft-target policy
+fit, and the recipe that labels the network's own states by the search, resumes and refits."""
+
+from __future__ import annotations
+
+import copy
+import pathlib
+import runpy
+
+import pytest
+import torch
+
+from rlpack.algorithms.imitation import TeacherLabels, fit_policy, teacher_steps
+from rlpack.envs import PackingEnv
+from rlpack.models import from_env
+from rlpack.planners import MCTS
+from rlpack.policies import make_policy
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def test_teacher_labels_keep_the_teacher_keys_asked_for():
+    env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(1, 2), generator="rs", seed=1)
+    search = MCTS(env, simulations=4, seed=0)
+    td = TeacherLabels(make_policy("first-fit", env), search, label_keys=("action", "mcts_policy"))(env.reset())
+    assert torch.equal(td["action"], make_policy("first-fit", env)(env.reset())["action"])
+    assert td["teacher_mcts_policy"].shape == (2, env.num_actions)
+    assert torch.equal(td["teacher_action"], search(env.reset())["action"])  # the same seed, the same search
+    assert "mcts_policy" not in td.keys()  # only the labels asked for leave the teacher
+
+
+def test_distill_search_recipe_labels_resumes_and_fits(tmp_path):
+    """The network plays, the search labels its states with visits; a second call needs
+    --resume and the same settings, and refits from the chunks on disk."""
+    ns = runpy.run_path(str(ROOT / "recipes" / "distill_search.py"), run_name="recipe")
+    run = tmp_path / "run"
+    common = ["--cell", "rs_k0_b1", "--simulations", "2", "--chunk", "2", "--eval-num", "2",
+              "--epochs", "1", "--run-dir", str(run)]
+    summary = ns["main"]([*common, "--episodes", "2"])
+    chunk = torch.load(run / "labels" / "chunk_0000.pt", weights_only=False)
+    assert summary["episodes"] == 2 and summary["states"] == chunk.shape[0]
+    visits = chunk["mcts_policy"]
+    assert torch.allclose(visits.sum(-1), torch.ones(chunk.shape[0]))
+    assert not (visits > 0)[~chunk["action_mask"]].any()  # visits on feasible actions only
+    assert (chunk["search_action"] == visits.argmax(-1)).float().mean() > 0.5
+    with pytest.raises(SystemExit, match="--resume"):
+        ns["main"]([*common, "--episodes", "2"])
+    with pytest.raises(SystemExit, match="same settings"):
+        ns["main"]([*common[:-4], "--chunk", "1", "--run-dir", str(run), "--episodes", "2", "--resume"])
+    again = ns["main"]([*common, "--episodes", "4", "--resume", "--collect-minutes", "0"])
+    assert again["states"] == summary["states"]  # --collect-minutes 0: no new chunk, the old one refitted
+    assert ns["SEED"] not in range(0, 37) and ns["EVAL_SEED"] == 1_000_003
+
+
+def test_fit_policy_fits_a_distribution_target():
+    """A one-hot target distribution is the same loss as its action; a soft one moves the
+    policy towards it; a missing target key is named."""
+    env = PackingEnv(batch_size=4, bin_size=(4, 4, 4), size_range=(1, 2), generator="cut1", seed=0)
+    data = teacher_steps(env, make_policy("first-fit", env), episodes=4, keys=["height_map", "buffer"])
+    data.set("onehot", torch.nn.functional.one_hot(data["action"].long(), env.num_actions).float())
+    torch.manual_seed(0)
+    a = from_env(env, "tiny")
+    b = copy.deepcopy(a)
+    hard = fit_policy(a, data, epochs=1, batch_size=10_000, lr=1e-9)
+    soft = fit_policy(b, data, epochs=1, batch_size=10_000, lr=1e-9, target="onehot")
+    assert abs(hard["pretrain/loss"] - soft["pretrain/loss"]) < 1e-4
+    assert hard["pretrain/accuracy"] == soft["pretrain/accuracy"]
+    with pytest.raises(ValueError, match="target 'visits'"):
+        fit_policy(a, data, epochs=1, target="visits")
