@@ -37,6 +37,7 @@ from cell_results import CELLS, cell_env, file_digest, item_model, search_kwargs
 import torch  # noqa: E402
 from torchrl.envs.utils import step_mdp  # noqa: E402
 
+from rlpack.algorithms.common import network_record  # noqa: E402
 from rlpack.algorithms.imitation import TeacherLabels, fit_policy  # noqa: E402
 from rlpack.atomic import write_json  # noqa: E402
 from rlpack.data import make_sequences, pad_sequences  # noqa: E402
@@ -106,6 +107,21 @@ def label_chunk(cell, net, planner: dict, keys: list[str], first: int, num: int,
     return torch.cat(parts)
 
 
+def distilled_record(source: pathlib.Path, args: argparse.Namespace, run: pathlib.Path, states: int,
+                     updates: int, seconds: float, argv: list[str] | None) -> dict:
+    """A distilled network file's record, like a training run's
+    (``rlpack.algorithms.common.RECORD_KEYS``): the search loop as the last stage (non-oracle,
+    the training frequencies' unseen items; ``states`` searched frames, ``updates`` fit steps)
+    on top of the record of ``source``, the network it started from (``earlier``)."""
+    config = {"init_network": str(source), "rl_iterations": 0, "oracle": False, "item_model": "training",
+              "simulations": args.simulations, "leaf_eval": "utilization", "play": "network",
+              "policy_target": "visits", "lr": args.lr, "seed": args.seed, "run_dir": str(run)}
+    return {"algorithm": "search distillation", "frames": states, "updates": updates,
+            "train_seconds": seconds, "config": config, "earlier": network_record(source),
+            "init_network_sha256": file_digest(source),
+            "command": shlex.join(["python", "recipes/distill_search.py", *(argv or sys.argv[1:])])}
+
+
 def held_out(cell, net, num: int) -> float:
     """Mean utilisation of ``net``, greedy, on ``num`` held-out generated sequences."""
     data = load_dataset(cell.data, 1, num, seed=EVAL_SEED)
@@ -142,8 +158,10 @@ def main(argv: list[str] | None = None) -> dict:
             continue
         if time.perf_counter() - t0 > 60 * args.collect_minutes:
             break
+        chunk_t0 = time.perf_counter()
         data = label_chunk(cell, net, planner, keys, index * args.chunk, args.chunk, args.seed)
         tmp = path.with_suffix(".tmp")
+        data.set("label_seconds", torch.full((data.shape[0],), (time.perf_counter() - chunk_t0) / data.shape[0]))
         torch.save(data, tmp)
         tmp.replace(path)
         agree = float((data["search_action"] == data["network_action"]).float().mean())
@@ -154,12 +172,14 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"no labels in {labels} to fit")
     data = torch.cat([torch.load(c, weights_only=False) for c in chunks])
     agree = float((data["search_action"] == data["network_action"]).float().mean())
+    labelling_s = float(data["label_seconds"].sum())  # every chunk's, over resumes
     print(f"{cell.name}: fitting {data.shape[0]} states of {len(chunks) * args.chunk} episodes "
           f"(the search agrees with the network at {agree:.3f})", flush=True)
 
     start = held_out(cell, net, args.eval_num)
     print(f"{cell.name}: held-out start {100 * start:.2f}%", flush=True)
-    fitted, best, best_epoch, curve = copy.deepcopy(net), start, 0, [start]
+    fitted, best, best_epoch, curve, updates = copy.deepcopy(net), start, 0, [start], 0
+    fit_t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(args.seed)
     for epoch in range(1, args.epochs + 1):
         stats = fit_policy(fitted, data, epochs=1, batch_size=BATCH, lr=args.lr * LR_DECAY ** (epoch - 1),
@@ -170,16 +190,17 @@ def main(argv: list[str] | None = None) -> dict:
               f"search's top {stats['pretrain/accuracy']:.3f}; held-out {100 * score:.2f}%", flush=True)
         if score > best:
             best, best_epoch = score, epoch
-            save_checkpoint(run / "network_best.pt", copy.deepcopy(fitted).set_precision(None),
-                            init_network=str(source), init_network_sha256=file_digest(source),
-                            distilled={"simulations": args.simulations, "states": int(data.shape[0]),
-                                       "episodes": len(chunks) * args.chunk, "epoch": epoch, "lr": args.lr,
-                                       "seed": args.seed, "held_out": score, "held_out_start": start},
-                            command=shlex.join(["python", "recipes/distill_search.py", *(argv or sys.argv[1:])]))
+            record = distilled_record(source, args, run, states=int(data.shape[0]),
+                                      updates=updates + int(stats["pretrain/updates"]),
+                                      seconds=labelling_s + time.perf_counter() - fit_t0, argv=argv)
+            save_checkpoint(run / "network_best.pt", copy.deepcopy(fitted).set_precision(None), **record,
+                            distilled={"episodes": len(chunks) * args.chunk, "epoch": epoch,
+                                       "held_out": score, "held_out_start": start})
+        updates += int(stats["pretrain/updates"])
     summary = {"cell": cell.name, "network": str(source), "simulations": args.simulations,
                "states": int(data.shape[0]), "episodes": len(chunks) * args.chunk, "search_agrees": agree,
                "held_out_curve": curve, "best_epoch": best_epoch, "lr": args.lr, "lr_decay": LR_DECAY,
-               "collect_minutes": round((time.perf_counter() - t0) / 60, 1)}
+               "labelling_minutes": round(labelling_s / 60, 1)}
     write_json(run / "distill.json", summary)
     print(json.dumps(summary), flush=True)
     return summary

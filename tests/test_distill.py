@@ -52,6 +52,13 @@ def test_distill_search_recipe_labels_resumes_and_fits(tmp_path):
     again = ns["main"]([*common, "--episodes", "4", "--resume", "--collect-minutes", "0"])
     assert again["states"] == summary["states"]  # --collect-minutes 0: no new chunk, the old one refitted
     assert ns["SEED"] not in range(0, 37) and ns["EVAL_SEED"] == 1_000_003
+    # a candidate's record names the search loop as its last stage, over the network it started from
+    results = runpy.run_path(str(ROOT / "recipes" / "cell_results.py"), run_name="recipe")
+    cell = results["CELLS"]["rs_k0_b1"]
+    record = ns["distilled_record"](cell.network_path, ns["parse_args"](["--cell", "rs_k0_b1"]), run,
+                                    states=10, updates=3, seconds=1.0, argv=["--cell", "rs_k0_b1"])
+    label = results["network_label"](results["record_summary"](cell, record))
+    assert label.startswith("AlphaBPP network") and "self-critical RL + search loop (non-oracle" in label
 
 
 def test_fit_policy_fits_a_distribution_target():
