@@ -12,7 +12,7 @@ each epoch the network is scored greedily on held-out generated sequences (the t
 runs' held-out seed, never a test file), and the best of the start and the epochs is
 written as ``RUN/network_best.pt``, only when an epoch beats the start::
 
-    python recipes/distill_search.py --cell rs_k1_b1 --episodes 640 --collect-minutes 60
+    python recipes/distill_search.py --cell rs_k1_b1 --episodes 2000 --collect-minutes 55
     python recipes/distill_search.py --cell rs_k1_b1 --resume --collect-minutes 0  # fit again
 
 A candidate is then judged like any other (``docs/training.md``): paired against the
@@ -52,7 +52,7 @@ SEED = 37  # generated training sequences: a training seed no run has used (0..3
 EVAL_SEED = 1_000_003  # the training runs' held-out generated sequences (selection only)
 EVAL_NUM = 200
 SIMULATIONS = 1000  # the tables' value-leaf budget at b=1
-CHUNK = 32  # episodes searched side by side, and written, at a time
+CHUNK = 100  # episodes searched side by side (one batch of trees), and written, at a time
 EPOCHS = 4
 BATCH = 256
 LR = 1e-4
@@ -62,9 +62,9 @@ LR_DECAY = 0.7  # per epoch
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cell", required=True, choices=list(CELLS))
-    p.add_argument("--episodes", type=int, default=640, help="episodes to label in all")
+    p.add_argument("--episodes", type=int, default=2000, help="episodes to label in all")
     p.add_argument("--collect-minutes", type=float, default=60.0,
-                   help="stop labelling after the chunk that passes this (0: fit what is there)")
+                   help="label no chunk that would end past this, by the last chunk's time (0: fit what is there)")
     p.add_argument("--simulations", type=int, default=SIMULATIONS)
     p.add_argument("--chunk", type=int, default=CHUNK, help="episodes searched side by side and written at a time")
     p.add_argument("--eval-num", type=int, default=EVAL_NUM, help="held-out generated sequences")
@@ -151,19 +151,20 @@ def main(argv: list[str] | None = None) -> dict:
                          f"pass the same settings, or another --run-dir")
     write_json(meta_path, meta)
 
-    t0 = time.perf_counter()
+    t0, last_chunk_s = time.perf_counter(), 0.0
     for index in range(args.episodes // args.chunk):
         path = labels / f"chunk_{index:04d}.pt"
         if path.exists():
             continue
-        if time.perf_counter() - t0 > 60 * args.collect_minutes:
-            break
+        if time.perf_counter() - t0 + last_chunk_s > 60 * args.collect_minutes:
+            break  # the next chunk would end past the budget
         chunk_t0 = time.perf_counter()
         data = label_chunk(cell, net, planner, keys, index * args.chunk, args.chunk, args.seed)
         tmp = path.with_suffix(".tmp")
         data.set("label_seconds", torch.full((data.shape[0],), (time.perf_counter() - chunk_t0) / data.shape[0]))
         torch.save(data, tmp)
         tmp.replace(path)
+        last_chunk_s = time.perf_counter() - chunk_t0
         agree = float((data["search_action"] == data["network_action"]).float().mean())
         print(f"{cell.name}: chunk {index}: {data.shape[0]} states, the search agrees with the "
               f"network at {agree:.3f}, {(time.perf_counter() - t0) / 60:.1f} min", flush=True)
