@@ -507,7 +507,8 @@ def test_prior_temperature_flattens_the_network_prior():
 
 def test_switch_margin_keeps_the_prior_top_unless_the_search_backs_its_move():
     """With a margin no score can reach the search plays its prior's top action; with 0 it
-    plays its most visited one; the margin guards the greedy choice only."""
+    plays its most visited one; a cap below every departure's backing keeps the top action
+    too, one above every score changes nothing; both guard the greedy choice only."""
     from tensordict.nn import TensorDictModule
 
     env = PackingEnv(batch_size=3, bin_size=(5, 5, 4), generator="rs", size_range=(2, 3), seed=2)
@@ -522,6 +523,12 @@ def test_switch_margin_keeps_the_prior_top_unless_the_search_backs_its_move():
     assert torch.equal(guarded["action"], top)
     assert torch.equal(guarded["mcts_policy"], free["mcts_policy"])  # the search itself is the same
     assert not torch.equal(free["action"], top)
+    capped = MCTS(env, switch_margin=1e-13, switch_cap=1e-12, **kwargs)(td.clone())  # a window no Q gap is in
+    assert torch.equal(capped["action"], top)
+    assert torch.equal(MCTS(env, switch_cap=2.0, **kwargs)(td.clone())["action"], free["action"])
     for bad in (dict(switch_margin=-0.1), dict(switch_margin=0.01, temperature=1.0)):
         with pytest.raises(ValueError, match="switch_margin"):
+            MCTS(env, **bad)
+    for bad in (dict(switch_cap=0.0), dict(switch_margin=0.02, switch_cap=0.01), dict(switch_cap=0.1, temperature=1.0)):
+        with pytest.raises(ValueError, match="switch_cap"):
             MCTS(env, **bad)

@@ -59,6 +59,7 @@ Examples:
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -131,6 +132,9 @@ class MCTS(TensorDictModuleBase):
             choice only): play it only if its root ``Q`` is at least this much (a share of
             the bin: 0.01 = one point of utilisation) above the ``Q`` of the prior's top
             action, else the prior's top action (:func:`~rlpack.planners.tree.guarded_action`).
+        switch_cap: ``None`` (the paper's): no cap. A share of the bin: the chosen root action
+            is played only if its ``Q`` is less than this much above the prior top's, else
+            the prior's top action (greedy choice only; with ``switch_margin``, both hold).
         heuristic_prior: without ``prior_net``, prior mass on the baseline heuristic's action.
         dirichlet_alpha: root Dirichlet noise concentration (0 = no noise).
         dirichlet_fraction: weight of the noise in the root prior.
@@ -179,6 +183,7 @@ class MCTS(TensorDictModuleBase):
         considered_actions: int = 8,
         q_scale: float = 100.0,
         switch_margin: float = 0.0,
+        switch_cap: float | None = None,
         heuristic_prior: float = 0.5,
         dirichlet_alpha: float = 0.0,
         dirichlet_fraction: float = 0.25,
@@ -226,6 +231,9 @@ class MCTS(TensorDictModuleBase):
         if not float(switch_margin) >= 0 or (float(switch_margin) and float(temperature)):
             raise ValueError(f"switch_margin must be >= 0, and 0 when temperature > 0 (it guards "
                              f"the greedy choice); got {switch_margin!r} at temperature {temperature!r}")
+        if switch_cap is not None and (not float(switch_cap) > float(switch_margin) or float(temperature)):
+            raise ValueError(f"switch_cap must be None or above switch_margin ({switch_margin!r}), and "
+                             f"None when temperature > 0; got {switch_cap!r} at temperature {temperature!r}")
         if root_selection == "halving" and backend == "numba":
             raise ValueError("root_selection='halving' runs on the torch backend only")
         if backend not in ("auto", "numba", "torch"):
@@ -249,6 +257,7 @@ class MCTS(TensorDictModuleBase):
         self.considered_actions = int(considered_actions)
         self.q_scale = float(q_scale)
         self.switch_margin = float(switch_margin)
+        self.switch_cap = None if switch_cap is None else float(switch_cap)
         self.heuristic_prior = float(heuristic_prior)
         self.dirichlet_alpha = float(dirichlet_alpha)
         self.dirichlet_fraction = float(dirichlet_fraction)
@@ -340,8 +349,9 @@ class MCTS(TensorDictModuleBase):
                 chosen = halving_action(tree, self._considered(tree, mask[rows]), self.q_scale)
             else:
                 chosen = root_action(tree, self.temperature, self.device_generator)
-            if self.switch_margin:
-                chosen = guarded_action(tree, chosen, self.switch_margin)
+            if self.switch_margin or self.switch_cap is not None:
+                chosen = guarded_action(tree, chosen, self.switch_margin,
+                                        math.inf if self.switch_cap is None else self.switch_cap)
             action[rows] = chosen.to(home)
             policy[rows] = root_policy(tree).to(home)
             value[rows] = tree.node_values[:, 0].float().to(home)

@@ -36,6 +36,8 @@ Examples:
 
 from __future__ import annotations
 
+import math
+
 from typing import NamedTuple
 
 import torch
@@ -190,13 +192,15 @@ def root_action(tree: Tree, temperature: float = 0.0, generator: torch.Generator
     return q.argmax(-1)
 
 
-def guarded_action(tree: Tree, action: Tensor, margin: float) -> Tensor:
+def guarded_action(tree: Tree, action: Tensor, margin: float, cap: float = math.inf) -> Tensor:
     """``action [N]``, unless its root ``Q`` is less than ``margin`` above the ``Q`` of the
-    root prior's top action: then that top action (the network's own choice, for a
-    search whose prior is a network and no root noise).
+    root prior's top action, or ``cap`` or more above it: then that top action (the
+    network's own choice, for a search whose prior is a network and no root noise).
 
     A search's most visited action often differs from its prior's by less than its
     leaves' noise; the guard keeps only the departures its scores back by ``margin``.
+    The cap drops the departures backed by more than a value's estimates can be trusted
+    with (a leaf far from the states the value was fitted on can read several points off).
 
     Examples:
         >>> tree = empty_tree(2, 2, 3)
@@ -205,12 +209,15 @@ def guarded_action(tree: Tree, action: Tensor, margin: float) -> Tensor:
         >>> tree.node_values[:, 1:] = torch.tensor([[0.0, 0.005], [0.0, 0.02]], dtype=torch.float64)
         >>> guarded_action(tree, torch.tensor([1, 1]), 0.01).tolist()
         [0, 1]
+        >>> guarded_action(tree, torch.tensor([1, 1]), 0.0, cap=0.01).tolist()
+        [1, 0]
     """
     rows = torch.arange(action.shape[0], device=action.device)
     q = children_q(tree, torch.zeros_like(rows))
     top = tree.children_prior[:, 0].argmax(-1)
-    backed = q[rows, action] >= q[rows, top] + float(margin)
-    return torch.where(backed, action, top)
+    gap = q[rows, action] - q[rows, top]
+    backed = (gap >= float(margin)) & (gap < float(cap))
+    return torch.where(backed | (action == top), action, top)
 
 
 def merge_worlds(tree: Tree, worlds: int) -> Tree:
