@@ -10,7 +10,8 @@ goes on with ``--resume`` and nothing collected is lost. Then the network's poli
 fitted to the visits (``fit_policy(target="mcts_policy")``), an epoch at a time; after
 each epoch the network is scored greedily on held-out generated sequences (the training
 runs' held-out seed, never a test file), and the best of the start and the epochs is
-written as ``RUN/network_best.pt``, only when an epoch beats the start::
+written as ``RUN/network_best.pt``, only when an epoch beats the start (a fit run again
+replaces the last fit's candidate)::
 
     python recipes/distill_search.py --cell rs_k1_b1 --episodes 2000 --collect-minutes 55
     python recipes/distill_search.py --cell rs_k1_b1 --resume --collect-minutes 0  # fit again
@@ -177,6 +178,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{cell.name}: fitting {data.shape[0]} states of {len(chunks) * args.chunk} episodes "
           f"(the search agrees with the network at {agree:.3f})", flush=True)
 
+    (run / "network_best.pt").unlink(missing_ok=True)  # a candidate is this fit's, or none
     start = held_out(cell, net, args.eval_num)
     print(f"{cell.name}: held-out start {100 * start:.2f}%", flush=True)
     fitted, best, best_epoch, curve, updates = copy.deepcopy(net), start, 0, [start], 0
