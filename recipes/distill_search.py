@@ -7,7 +7,8 @@ distribution (DAgger, Ross et al. 2011: the states are the network's own; the pa
 Eq. 2 fits the network's policy to the search's visits). Labels are written a chunk of
 episodes at a time (``RUN/labels/chunk_NNNN.pt``, atomically), so a stopped collection
 goes on with ``--resume`` and nothing collected is lost. Then the network's policy is
-fitted to the visits (``fit_policy(target="mcts_policy")``), an epoch at a time; after
+fitted to the visits (``fit_policy(target="mcts_policy")``; ``--target action``: to the
+search's move, one-hot), an epoch at a time; after
 each epoch the network is scored greedily on held-out generated sequences (the training
 runs' held-out seed, never a test file), and the best of the start and the epochs is
 written as ``RUN/network_best.pt``, only when an epoch beats the start (a fit run again
@@ -58,6 +59,9 @@ EPOCHS = 4
 BATCH = 256
 LR = 1e-4
 LR_DECAY = 0.7  # per epoch
+#: --target -> the labels' key fit_policy fits: the search's visit distribution (the paper's
+#: Eq. 2 policy target) or the move it played (one-hot: a greedy student's own kind of target)
+TARGETS = {"visits": "mcts_policy", "action": "search_action"}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -71,6 +75,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-num", type=int, default=EVAL_NUM, help="held-out generated sequences")
     p.add_argument("--epochs", type=int, default=EPOCHS)
     p.add_argument("--lr", type=float, default=LR)
+    p.add_argument("--target", choices=list(TARGETS), default="visits",
+                   help="what the policy fits: the search's root visits (the paper's) or its move, one-hot")
     p.add_argument("--seed", type=int, default=SEED)
     p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default runs/distill_CELL")
     p.add_argument("--resume", action="store_true", help="keep the chunks already in the run")
@@ -116,7 +122,7 @@ def distilled_record(source: pathlib.Path, args: argparse.Namespace, run: pathli
     on top of the record of ``source``, the network it started from (``earlier``)."""
     config = {"init_network": str(source), "rl_iterations": 0, "oracle": False, "item_model": "training",
               "simulations": args.simulations, "leaf_eval": "utilization", "play": "network",
-              "policy_target": "visits", "lr": args.lr, "seed": args.seed, "run_dir": str(run)}
+              "policy_target": args.target, "lr": args.lr, "seed": args.seed, "run_dir": str(run)}
     return {"algorithm": "search distillation", "frames": states, "updates": updates,
             "train_seconds": seconds, "config": config, "earlier": network_record(source),
             "init_network_sha256": file_digest(source),
@@ -186,7 +192,7 @@ def main(argv: list[str] | None = None) -> dict:
     gen = torch.Generator().manual_seed(args.seed)
     for epoch in range(1, args.epochs + 1):
         stats = fit_policy(fitted, data, epochs=1, batch_size=BATCH, lr=args.lr * LR_DECAY ** (epoch - 1),
-                           generator=gen, target="mcts_policy")
+                           generator=gen, target=TARGETS[args.target])
         score = held_out(cell, fitted, args.eval_num)
         curve.append(score)
         print(f"{cell.name}: epoch {epoch}: loss {stats['pretrain/loss']:.4f}, agrees with the "
@@ -202,7 +208,8 @@ def main(argv: list[str] | None = None) -> dict:
         updates += int(stats["pretrain/updates"])
     summary = {"cell": cell.name, "network": str(source), "simulations": args.simulations,
                "states": int(data.shape[0]), "episodes": len(chunks) * args.chunk, "search_agrees": agree,
-               "held_out_curve": curve, "best_epoch": best_epoch, "lr": args.lr, "lr_decay": LR_DECAY,
+               "held_out_curve": curve, "best_epoch": best_epoch, "target": args.target,
+               "lr": args.lr, "lr_decay": LR_DECAY,
                "labelling_minutes": round(labelling_s / 60, 1)}
     write_json(run / "distill.json", summary)
     print(json.dumps(summary), flush=True)

@@ -39,6 +39,7 @@ def test_distill_search_recipe_labels_resumes_and_fits(tmp_path):
     common = ["--cell", "rs_k0_b1", "--simulations", "2", "--chunk", "2", "--eval-num", "2",
               "--epochs", "1", "--run-dir", str(run)]
     summary = ns["main"]([*common, "--episodes", "2"])
+    assert summary["target"] == "visits"
     chunk = torch.load(run / "labels" / "chunk_0000.pt", weights_only=False)
     assert summary["episodes"] == 2 and summary["states"] == chunk.shape[0]
     visits = chunk["mcts_policy"]
@@ -49,7 +50,8 @@ def test_distill_search_recipe_labels_resumes_and_fits(tmp_path):
         ns["main"]([*common, "--episodes", "2"])
     with pytest.raises(SystemExit, match="same settings"):
         ns["main"]([*common[:-4], "--chunk", "1", "--run-dir", str(run), "--episodes", "2", "--resume"])
-    again = ns["main"]([*common, "--episodes", "4", "--resume", "--collect-minutes", "0"])
+    again = ns["main"]([*common, "--episodes", "4", "--resume", "--collect-minutes", "0", "--target", "action"])
+    assert again["target"] == "action"
     assert again["states"] == summary["states"]  # --collect-minutes 0: no new chunk, the old one refitted
     assert ns["SEED"] not in range(0, 37) and ns["EVAL_SEED"] == 1_000_003
     # a candidate's record names the search loop as its last stage, over the network it started from
