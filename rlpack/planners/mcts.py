@@ -257,7 +257,7 @@ class MCTS(TensorDictModuleBase):
         self.considered_actions = int(considered_actions)
         self.q_scale = float(q_scale)
         self.switch_margin = float(switch_margin)
-        self.switch_cap = None if switch_cap is None else float(switch_cap)
+        self.switch_cap = math.inf if switch_cap is None else float(switch_cap)
         self.heuristic_prior = float(heuristic_prior)
         self.dirichlet_alpha = float(dirichlet_alpha)
         self.dirichlet_fraction = float(dirichlet_fraction)
@@ -349,9 +349,8 @@ class MCTS(TensorDictModuleBase):
                 chosen = halving_action(tree, self._considered(tree, mask[rows]), self.q_scale)
             else:
                 chosen = root_action(tree, self.temperature, self.device_generator)
-            if self.switch_margin or self.switch_cap is not None:
-                chosen = guarded_action(tree, chosen, self.switch_margin,
-                                        math.inf if self.switch_cap is None else self.switch_cap)
+            if self.switch_margin or self.switch_cap < math.inf:
+                chosen = guarded_action(tree, chosen, self.switch_margin, self.switch_cap)
             action[rows] = chosen.to(home)
             policy[rows] = root_policy(tree).to(home)
             value[rows] = tree.node_values[:, 0].float().to(home)
@@ -626,6 +625,8 @@ class MCTS(TensorDictModuleBase):
     def extra_repr(self) -> str:
         mix = f", leaf_mix={self.leaf_mix:g}" if self.leaf_eval == "mixed" else ""
         worlds = f", worlds={self.worlds}" if self.worlds else ""
+        guard = (f", switch_margin={self.switch_margin:g}, switch_cap={self.switch_cap:g}"
+                 if self.switch_margin or self.switch_cap < math.inf else "")
         return (f"simulations={self.simulations}{worlds}, oracle={self.oracle}, backend={self.backend!r}, "
                 f"rollout={self.rollout_name or type(self.rollout_policy).__name__}, "
-                f"leaf_eval={self.leaf_eval!r}{mix}, c_puct={self.c_puct}, root={self.root_selection!r}")
+                f"leaf_eval={self.leaf_eval!r}{mix}, c_puct={self.c_puct}, root={self.root_selection!r}{guard}")

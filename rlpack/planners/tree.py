@@ -37,7 +37,6 @@ Examples:
 from __future__ import annotations
 
 import math
-
 from typing import NamedTuple
 
 import torch
