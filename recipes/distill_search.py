@@ -37,10 +37,10 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling 
 from cell_results import CELLS, cell_env, file_digest, item_model, search_kwargs, value_file  # noqa: E402
 
 import torch  # noqa: E402
-from torchrl.envs.utils import step_mdp  # noqa: E402
 
 from rlpack.algorithms.common import network_record  # noqa: E402
 from rlpack.algorithms.imitation import TeacherLabels, fit_policy  # noqa: E402
+from rlpack.algorithms.value_fit import policy_episodes  # noqa: E402
 from rlpack.atomic import write_json  # noqa: E402
 from rlpack.data import make_sequences, pad_sequences  # noqa: E402
 from rlpack.envs import PackingEnv  # noqa: E402
@@ -92,26 +92,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def label_chunk(cell, net, planner: dict, keys: list[str], first: int, num: int, seed: int):
     """The network's greedy episodes on generated sequences ``first .. first + num - 1``,
     every state labelled by the search: ``keys``, ``action_mask``, ``mcts_policy`` (the
-    search's visits) and ``search_action`` (its move), flat over the states."""
+    search's visits), ``search_action`` (its move) and ``network_action``, flat over the states."""
     seqs = pad_sequences(make_sequences(cell.data, num, first=first, seed=seed))
     env = PackingEnv(batch_size=num, sequences=seqs, **cell_env(cell))
     labeller = TeacherLabels(NetworkPolicy(net), make_mcts(env, **planner),
                              label_keys=("action", "mcts_policy"))
-    parts = []
-    with torch.no_grad():
-        td = env.reset()
-        done = td.get("done").reshape(-1)
-        while not bool(done.all()):
-            live = (~done).nonzero().squeeze(-1)
-            td = labeller(td)
-            step = td.select(*keys, "action_mask")[live].clone()
-            step.set("mcts_policy", td.get("teacher_mcts_policy")[live].clone())
-            step.set("search_action", td.get("teacher_action")[live].clone())
-            step.set("network_action", td.get("action")[live].clone())
-            parts.append(step)
-            td = step_mdp(env.step(td))
-            done = td.get("done").reshape(-1)
-    return torch.cat(parts)
+    state_keys = list(dict.fromkeys([*keys, "action_mask"]))
+    data = policy_episodes(env, labeller, state_keys, written=("teacher_mcts_policy", "teacher_action", "action"))
+    data = data.rename_key_("teacher_mcts_policy", "mcts_policy").rename_key_(
+        "teacher_action", "search_action").rename_key_("action", "network_action")
+    return data.select(*state_keys, "mcts_policy", "search_action", "network_action")  # a chunk's format
 
 
 def distilled_record(source: pathlib.Path, args: argparse.Namespace, run: pathlib.Path, states: int,

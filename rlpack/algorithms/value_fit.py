@@ -61,7 +61,8 @@ __all__ = ["VALUE_TARGET", "DepartingPolicy", "after_departures", "fit_sibling_d
            "policy_episodes", "sibling_error", "sibling_groups", "start_at_mean", "value_error"]
 
 
-def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequence[str]) -> TensorDictBase:
+def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequence[str],
+                    written: Sequence[str] = ()) -> TensorDictBase:
     """Play ``policy`` once on every row of ``env`` (no resets) and return each decision's
     ``keys`` with the utilisation its episode ended at.
 
@@ -69,9 +70,11 @@ def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequenc
         env: a batched env (each row one episode: its sequences or its generator's).
         policy: a module writing ``action``.
         keys: the observation keys to keep (:func:`~rlpack.models.observation_keys`).
+        written: keys the policy writes at each decision to keep too (its ``action``, a
+            teacher's labels: :class:`~rlpack.algorithms.imitation.TeacherLabels`).
 
     Returns:
-        A flat TensorDict ``[T]`` of ``keys``, ``final_utilization`` (float32),
+        A flat TensorDict ``[T]`` of ``keys``, ``written``, ``final_utilization`` (float32),
         ``episode`` (the row, int64) and ``step`` (the decision's index in its episode,
         int64), in step order.
     """
@@ -83,10 +86,14 @@ def policy_episodes(env: PackingEnv, policy: TensorDictModuleBase, keys: Sequenc
         step = 0
         while not bool(done.all()):
             live = (~done).nonzero().squeeze(-1)
-            parts.append(td.select(*keys)[live].clone())
+            state = td.select(*keys)[live].clone()
+            td = policy(td)
+            for key in written:
+                state.set(key, td.get(key)[live].clone())
+            parts.append(state)
             rows.append(live)
             steps.append(torch.full_like(live, step))
-            td = step_mdp(env.step(policy(td)))
+            td = step_mdp(env.step(td))
             done = td.get("done").reshape(-1)
             step += 1
     final = td.get("packed_volume").reshape(-1).float() / volume
