@@ -8,7 +8,8 @@ Eq. 2 fits the network's policy to the search's visits). Labels are written a ch
 episodes at a time (``RUN/labels/chunk_NNNN.pt``, atomically), so a stopped collection
 goes on with ``--resume`` and nothing collected is lost. Then the network's policy is
 fitted to the visits (``fit_policy(target="mcts_policy")``; ``--target action``: to the
-search's move, one-hot), an epoch at a time; after
+search's move, one-hot; ``--departure-weight W`` weighs the states where the search's move
+is not the network's W times the others), an epoch at a time; after
 each epoch the network is scored greedily on held-out generated sequences (the training
 runs' held-out seed, never a test file), and the best of the start and the epochs is
 written as ``RUN/network_best.pt``, only when an epoch beats the start (a fit run again
@@ -77,6 +78,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--lr", type=float, default=LR)
     p.add_argument("--target", choices=list(TARGETS), default="visits",
                    help="what the policy fits: the search's root visits (the paper's) or its move, one-hot")
+    p.add_argument("--departure-weight", type=float, default=1.0,
+                   help="weight of the states where the search's move is not the network's (1: all equal)")
     p.add_argument("--seed", type=int, default=SEED)
     p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default runs/distill_CELL")
     p.add_argument("--resume", action="store_true", help="keep the chunks already in the run")
@@ -86,6 +89,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--episodes must be a positive multiple of --chunk {args.chunk}, got {args.episodes}")
     if min(args.epochs, args.simulations, args.eval_num) < 1 or args.lr <= 0:
         p.error("--epochs, --simulations and --eval-num must be >= 1 and --lr > 0")
+    if not args.departure_weight > 0:
+        p.error(f"--departure-weight must be > 0, got {args.departure_weight}")
     return args
 
 
@@ -112,7 +117,8 @@ def distilled_record(source: pathlib.Path, args: argparse.Namespace, run: pathli
     on top of the record of ``source``, the network it started from (``earlier``)."""
     config = {"init_network": str(source), "rl_iterations": 0, "oracle": False, "item_model": "training",
               "simulations": args.simulations, "leaf_eval": "utilization", "play": "network",
-              "policy_target": args.target, "lr": args.lr, "seed": args.seed, "run_dir": str(run)}
+              "policy_target": args.target, "departure_weight": args.departure_weight, "lr": args.lr,
+              "seed": args.seed, "run_dir": str(run)}
     return {"algorithm": "search distillation", "frames": states, "updates": updates,
             "train_seconds": seconds, "config": config, "earlier": network_record(source),
             "init_network_sha256": file_digest(source),
@@ -169,7 +175,9 @@ def main(argv: list[str] | None = None) -> dict:
     if not chunks:
         raise SystemExit(f"no labels in {labels} to fit")
     data = torch.cat([torch.load(c, weights_only=False) for c in chunks])
-    agree = float((data["search_action"] == data["network_action"]).float().mean())
+    departed = (data["search_action"] != data["network_action"]).reshape(-1)
+    data.set("weight", 1.0 + (args.departure_weight - 1.0) * departed.float())
+    agree = 1.0 - float(departed.float().mean())
     labelling_s = float(data["label_seconds"].sum())  # every chunk's, over resumes
     print(f"{cell.name}: fitting {data.shape[0]} states of {len(chunks) * args.chunk} episodes "
           f"(the search agrees with the network at {agree:.3f})", flush=True)
@@ -182,7 +190,7 @@ def main(argv: list[str] | None = None) -> dict:
     gen = torch.Generator().manual_seed(args.seed)
     for epoch in range(1, args.epochs + 1):
         stats = fit_policy(fitted, data, epochs=1, batch_size=BATCH, lr=args.lr * LR_DECAY ** (epoch - 1),
-                           generator=gen, target=TARGETS[args.target])
+                           generator=gen, target=TARGETS[args.target], weight="weight")
         score = held_out(cell, fitted, args.eval_num)
         curve.append(score)
         print(f"{cell.name}: epoch {epoch}: loss {stats['pretrain/loss']:.4f}, agrees with the "
@@ -199,6 +207,7 @@ def main(argv: list[str] | None = None) -> dict:
     summary = {"cell": cell.name, "network": str(source), "simulations": args.simulations,
                "states": int(data.shape[0]), "episodes": len(chunks) * args.chunk, "search_agrees": agree,
                "held_out_curve": curve, "best_epoch": best_epoch, "target": args.target,
+               "departure_weight": args.departure_weight, "eval_num": args.eval_num,
                "lr": args.lr, "lr_decay": LR_DECAY,
                "labelling_minutes": round(labelling_s / 60, 1)}
     write_json(run / "distill.json", summary)

@@ -50,8 +50,11 @@ def test_distill_search_recipe_labels_resumes_and_fits(tmp_path):
         ns["main"]([*common, "--episodes", "2"])
     with pytest.raises(SystemExit, match="same settings"):
         ns["main"]([*common[:-4], "--chunk", "1", "--run-dir", str(run), "--episodes", "2", "--resume"])
-    again = ns["main"]([*common, "--episodes", "4", "--resume", "--collect-minutes", "0", "--target", "action"])
-    assert again["target"] == "action"
+    again = ns["main"]([*common, "--episodes", "4", "--resume", "--collect-minutes", "0", "--target", "action",
+                        "--departure-weight", "5"])
+    assert again["target"] == "action" and again["departure_weight"] == 5
+    with pytest.raises(SystemExit):
+        ns["parse_args"](["--cell", "rs_k0_b1", "--departure-weight", "0"])
     assert again["states"] == summary["states"]  # --collect-minutes 0: no new chunk, the old one refitted
     assert ns["SEED"] not in range(0, 37) and ns["EVAL_SEED"] == 1_000_003
     # a candidate's record names the search loop as its last stage, over the network it started from
@@ -78,3 +81,26 @@ def test_fit_policy_fits_a_distribution_target():
     assert hard["pretrain/accuracy"] == soft["pretrain/accuracy"]
     with pytest.raises(ValueError, match="target 'visits'"):
         fit_policy(a, data, epochs=1, target="visits")
+
+
+def test_fit_policy_weights_states():
+    """A zero weight removes a state from the loss: on one full batch the weighted loss is the
+    loss of the weighted states alone, and its gradient theirs; bad weights are named."""
+    env = PackingEnv(batch_size=4, bin_size=(4, 4, 4), size_range=(1, 2), generator="cut1", seed=0)
+    data = teacher_steps(env, make_policy("first-fit", env), episodes=4, keys=["height_map", "buffer"])
+    keep = torch.arange(data.shape[0]) % 3 == 0
+    data.set("w", keep.float() * 2.0)  # a common scale cancels: the loss is over the batch's weight
+    torch.manual_seed(0)
+    a = from_env(env, "tiny")
+    b = copy.deepcopy(a)
+    weighted = fit_policy(a, data, epochs=1, batch_size=10_000, lr=1e-2, weight="w")
+    alone = fit_policy(b, data[keep], epochs=1, batch_size=10_000, lr=1e-2)
+    assert weighted["pretrain/updates"] == alone["pretrain/updates"] == 1
+    assert abs(weighted["pretrain/loss"] - alone["pretrain/loss"]) < 1e-5  # the loss before the step
+    moved = [(p - q).abs().max() for p, q in zip(a.policy_parameters(), b.policy_parameters())]
+    assert max(moved) < 1e-2  # Adam's first step is about lr x sign(gradient): the same signs
+    with pytest.raises(ValueError, match="weight 'missing'"):
+        fit_policy(a, data, epochs=1, weight="missing")
+    data.set("w", -keep.float())
+    with pytest.raises(ValueError, match="negative"):
+        fit_policy(a, data, epochs=1, weight="w")

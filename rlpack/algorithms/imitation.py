@@ -167,7 +167,7 @@ def adam_epochs(parameters, data: TensorDictBase, epochs: int, batch_size: int, 
 
 def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: int = 256,
                lr: float = 1e-3, generator: torch.Generator | None = None,
-               lr_decay: float = 1.0, target: str = "action") -> dict[str, float]:
+               lr_decay: float = 1.0, target: str = "action", weight: str | None = None) -> dict[str, float]:
     """Minimise the masked cross-entropy of ``net``'s policy to ``data[target]``.
 
     Args:
@@ -181,6 +181,9 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
         target: ``"action"`` (the teacher's moves, one index a state) or the key of a
             distribution over the actions ``[T, A]`` (a search's visits, ``mcts_policy``),
             fitted as a soft target: ``-sum_a pi(a) log p(a)``.
+        weight: the key of a per-state weight ``[T]`` (>= 0): each minibatch's loss is its
+            states' cross-entropies weighted by it, over the batch's total weight (e.g.
+            more weight where a search departed from the network). ``None``: all equal.
 
     Returns:
         ``pretrain/loss`` and ``pretrain/accuracy`` (agreement with the teacher: the
@@ -188,8 +191,11 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
         ``pretrain/updates`` and ``pretrain/time_s``.
     """
     check_fit_settings(epochs, batch_size, lr_decay)
-    if target not in data.keys():
-        raise ValueError(f"fit_policy target {target!r} is not a key of the data ({sorted(data.keys())})")
+    for role, key in (("target", target), ("weight", weight)):
+        if key is not None and key not in data.keys():
+            raise ValueError(f"fit_policy {role} {key!r} is not a key of the data ({sorted(data.keys())})")
+    if weight is not None and (data.get(weight) < 0).any():
+        raise ValueError(f"fit_policy weight {weight!r} has negative entries")
     keys = observation_keys(net)
     data = data.to(net.policy_head.weight.device)
     soft = data.get(target).dim() == 2
@@ -200,11 +206,16 @@ def fit_policy(net: PackingNet, data: TensorDictBase, epochs: int, batch_size: i
         if soft:
             pi = batch.get(target).float()
             log_p = torch.log_softmax(logits.float(), -1).masked_fill(pi == 0, 0.0)  # -inf x 0
-            loss = -(pi * log_p).sum(-1).mean()
+            losses = -(pi * log_p).sum(-1)
             wanted = pi.argmax(-1)
         else:
             wanted = batch.get(target).reshape(-1).long()
-            loss = torch.nn.functional.cross_entropy(logits, wanted)
+            losses = torch.nn.functional.cross_entropy(logits.float(), wanted, reduction="none")
+        if weight is None:
+            loss = losses.mean()
+        else:
+            w = batch.get(weight).reshape(-1).float()
+            loss = (w * losses).sum() / w.sum().clamp_min(1e-12)
         return loss, {"loss": loss * len(wanted), "hits": (logits.argmax(-1) == wanted).sum()}
 
     t0, n = time.perf_counter(), data.shape[0]
