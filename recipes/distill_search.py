@@ -17,6 +17,8 @@ replaces the last fit's candidate)::
 
     python recipes/distill_search.py --cell rs_k1_b1 --episodes 2000 --collect-minutes 55
     python recipes/distill_search.py --cell rs_k1_b1 --resume --collect-minutes 0  # fit again
+    # a second thread labels later chunks of the same labels beside the first
+    python recipes/distill_search.py --cell rs_k1_b1 --resume --episodes 3000 --first-chunk 20
 
 A candidate is then judged like any other (``docs/training.md``): paired against the
 committed network on fresh generated sequences (``recipes/evaluate.py --against``) and
@@ -73,6 +75,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="label no chunk that would end past this, by the last chunk's time (0: fit what is there)")
     p.add_argument("--simulations", type=int, default=SIMULATIONS)
     p.add_argument("--chunk", type=int, default=CHUNK, help="episodes searched side by side and written at a time")
+    p.add_argument("--first-chunk", type=int, default=0,
+                   help="label chunks from this index on (a second process on the same labels takes later chunks)")
     p.add_argument("--eval-num", type=int, default=EVAL_NUM, help="held-out generated sequences")
     p.add_argument("--epochs", type=int, default=EPOCHS)
     p.add_argument("--lr", type=float, default=LR)
@@ -87,6 +91,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.chunk < 1 or args.episodes < args.chunk or args.episodes % args.chunk:
         p.error(f"--episodes must be a positive multiple of --chunk {args.chunk}, got {args.episodes}")
+    if not 0 <= args.first_chunk < args.episodes // args.chunk:
+        p.error(f"--first-chunk must be in [0, {args.episodes // args.chunk}), got {args.first_chunk}")
     if min(args.epochs, args.simulations, args.eval_num) < 1 or args.lr <= 0:
         p.error("--epochs, --simulations and --eval-num must be >= 1 and --lr > 0")
     if not args.departure_weight > 0:
@@ -155,7 +161,7 @@ def main(argv: list[str] | None = None) -> dict:
     write_json(meta_path, meta)
 
     t0, last_chunk_s = time.perf_counter(), 0.0
-    for index in range(args.episodes // args.chunk):
+    for index in range(args.first_chunk, args.episodes // args.chunk):
         path = labels / f"chunk_{index:04d}.pt"
         if path.exists():
             continue

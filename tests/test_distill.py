@@ -55,6 +55,11 @@ def test_distill_search_recipe_labels_resumes_and_fits(tmp_path):
     assert again["target"] == "action" and again["departure_weight"] == 5
     with pytest.raises(SystemExit):
         ns["parse_args"](["--cell", "rs_k0_b1", "--departure-weight", "0"])
+    later = ns["main"]([*common, "--episodes", "6", "--resume", "--first-chunk", "2", "--target", "action"])
+    assert sorted(p.name for p in (run / "labels").glob("chunk_*.pt")) == ["chunk_0000.pt", "chunk_0002.pt"]
+    assert later["episodes"] == 4  # every chunk there is is fitted
+    with pytest.raises(SystemExit):
+        ns["parse_args"](["--cell", "rs_k0_b1", "--episodes", "200", "--first-chunk", "2"])
     assert again["states"] == summary["states"]  # --collect-minutes 0: no new chunk, the old one refitted
     assert ns["SEED"] not in range(0, 37) and ns["EVAL_SEED"] == 1_000_003
     # a candidate's record names the search loop as its last stage, over the network it started from
