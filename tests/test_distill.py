@@ -55,12 +55,13 @@ def test_distill_search_recipe_labels_resumes_and_fits(tmp_path):
     assert again["target"] == "action" and again["departure_weight"] == 5
     with pytest.raises(SystemExit):
         ns["parse_args"](["--cell", "rs_k0_b1", "--departure-weight", "0"])
+    assert again["states"] == summary["states"]  # --collect-minutes 0: no new chunk, the old one refitted
+    # a second process labels later chunks only, and the fit takes every chunk there is
     later = ns["main"]([*common, "--episodes", "6", "--resume", "--first-chunk", "2", "--target", "action"])
     assert sorted(p.name for p in (run / "labels").glob("chunk_*.pt")) == ["chunk_0000.pt", "chunk_0002.pt"]
-    assert later["episodes"] == 4  # every chunk there is is fitted
+    assert later["episodes"] == 4
     with pytest.raises(SystemExit):
         ns["parse_args"](["--cell", "rs_k0_b1", "--episodes", "200", "--first-chunk", "2"])
-    assert again["states"] == summary["states"]  # --collect-minutes 0: no new chunk, the old one refitted
     assert ns["SEED"] not in range(0, 37) and ns["EVAL_SEED"] == 1_000_003
     # a candidate's record names the search loop as its last stage, over the network it started from
     results = runpy.run_path(str(ROOT / "recipes" / "cell_results.py"), run_name="recipe")
@@ -90,7 +91,7 @@ def test_fit_policy_fits_a_distribution_target():
 
 def test_fit_policy_weights_states():
     """A zero weight removes a state from the loss: on one full batch the weighted loss is the
-    loss of the weighted states alone, and its gradient theirs; bad weights are named."""
+    loss of the weighted states alone, and its first step theirs; bad weights are named."""
     env = PackingEnv(batch_size=4, bin_size=(4, 4, 4), size_range=(1, 2), generator="cut1", seed=0)
     data = teacher_steps(env, make_policy("first-fit", env), episodes=4, keys=["height_map", "buffer"])
     keep = torch.arange(data.shape[0]) % 3 == 0
