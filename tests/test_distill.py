@@ -4,8 +4,12 @@ fit, and the recipe that labels the network's own states by the search, resumes 
 from __future__ import annotations
 
 import copy
+import json
+import os
 import pathlib
 import runpy
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -110,3 +114,26 @@ def test_fit_policy_weights_states():
     data.set("w", -keep.float())
     with pytest.raises(ValueError, match="negative"):
         fit_policy(a, data, epochs=1, weight="w")
+
+
+def test_distill_grid_script_fits_each_setting_on_shared_labels(tmp_path):
+    """scripts/distill_grid.sh fits each W:LR on the labels there are, keeps each fit's
+    summary as grid/wW_lrLR.json, and leaves the labels and nothing else behind."""
+    ns = runpy.run_path(str(ROOT / "recipes" / "distill_search.py"), run_name="recipe")
+    run = tmp_path / "run"
+    sizes = ["--simulations", "2", "--chunk", "2", "--eval-num", "2", "--epochs", "1"]
+    ns["main"](["--cell", "rs_k0_b1", "--episodes", "2", "--run-dir", str(run), *sizes])
+    labels = sorted(p.name for p in (run / "labels").iterdir())
+    out = subprocess.run(["bash", "scripts/distill_grid.sh", "rs_k0_b1", "5:3e-4 1:1e-3", str(run), *sizes],
+                         cwd=ROOT, env={**os.environ, "PYTHON": sys.executable}, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0].startswith("w5_lr3e-4 2 episodes")
+    for tag, (weight, lr) in {"w5_lr3e-4": (5, 3e-4), "w1_lr1e-3": (1, 1e-3)}.items():
+        summary = json.loads((run / "grid" / f"{tag}.json").read_text())
+        assert (summary["departure_weight"], summary["lr"], summary["target"]) == (weight, lr, "action")
+        assert (run / "grid" / f"{tag}.log").is_file()
+    assert sorted(p.name for p in (run / "labels").iterdir()) == labels  # the labels untouched
+    assert not list(run.glob("grid_work.*"))  # the work folder is removed
+    missing = subprocess.run(["bash", "scripts/distill_grid.sh", "rs_k0_b1", "5:3e-4", str(tmp_path / "none")],
+                             cwd=ROOT, capture_output=True, text=True)
+    assert missing.returncode == 2 and "no labels" in missing.stderr
