@@ -117,8 +117,8 @@ def test_fit_policy_weights_states():
 
 
 def test_distill_grid_script_fits_each_setting_on_shared_labels(tmp_path):
-    """scripts/distill_grid.sh fits each W:LR on the labels there are, keeps each fit's
-    summary as grid/wW_lrLR.json, and leaves the labels and nothing else behind."""
+    """scripts/distill_grid.sh fits each W:LR on the labels there are, each in its own run
+    folder grid/wW_lrLR, and leaves the labels as they were."""
     ns = runpy.run_path(str(ROOT / "recipes" / "distill_search.py"), run_name="recipe")
     run = tmp_path / "run"
     sizes = ["--simulations", "2", "--chunk", "2", "--eval-num", "2", "--epochs", "1"]
@@ -129,11 +129,12 @@ def test_distill_grid_script_fits_each_setting_on_shared_labels(tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stdout.splitlines()[0].startswith("w5_lr3e-4 2 episodes")
     for tag, (weight, lr) in {"w5_lr3e-4": (5, 3e-4), "w1_lr1e-3": (1, 1e-3)}.items():
-        summary = json.loads((run / "grid" / f"{tag}.json").read_text())
+        fit = run / "grid" / tag
+        summary = json.loads((fit / "distill.json").read_text())
         assert (summary["departure_weight"], summary["lr"], summary["target"]) == (weight, lr, "action")
-        assert (run / "grid" / f"{tag}.log").is_file()
+        assert summary["states"] == torch.load(run / "labels" / "chunk_0000.pt", weights_only=False).shape[0]
+        assert (fit / "fit.log").is_file() and (fit / "labels").resolve() == (run / "labels").resolve()
     assert sorted(p.name for p in (run / "labels").iterdir()) == labels  # the labels untouched
-    assert not list(run.glob("grid_work.*"))  # the work folder is removed
     missing = subprocess.run(["bash", "scripts/distill_grid.sh", "rs_k0_b1", "5:3e-4", str(tmp_path / "none")],
                              cwd=ROOT, capture_output=True, text=True)
     assert missing.returncode == 2 and "no labels" in missing.stderr
