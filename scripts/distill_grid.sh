@@ -22,7 +22,7 @@ for c in $configs; do
   mkdir -p "$fit"; ln -sfn "$labels" "$fit/labels"
   "$python" recipes/distill_search.py --cell "$cell" --episodes 3000 --resume --collect-minutes 0 \
     --run-dir "$fit" --target action --departure-weight "$w" --lr "$lr" --eval-num 1000 \
-    "$@" > "$fit/fit.log" 2>&1
+    "$@" > "$fit/fit.log" 2>&1 || { echo "distill_grid: ${fit##*/} failed: see $fit/fit.log" >&2; exit 1; }
   "$python" -c "import json, sys; d = json.load(open(sys.argv[1])); \
 print(sys.argv[2], d['episodes'], 'episodes, best epoch', d['best_epoch'], 'held-out', \
 ' '.join(f'{100 * x:.2f}' for x in d['held_out_curve']))" "$fit/distill.json" "${fit##*/}"
