@@ -1,4 +1,4 @@
-"""Distil a cell's value-leaf search into its network: the paper's search loop, offline.
+"""Distil a cell's search into its network: the paper's search loop, offline.
 
 The cell's committed network plays greedily on generated training sequences; at every
 state it reaches, the tables' value-leaf search (non-oracle, ``--simulations`` a decision,
@@ -19,6 +19,12 @@ replaces the last fit's candidate)::
     python recipes/distill_search.py --cell rs_k1_b1 --resume --collect-minutes 0  # fit again
     # a second thread labels later chunks of the same labels beside the first
     python recipes/distill_search.py --cell rs_k1_b1 --resume --episodes 3000 --first-chunk 20
+    # the tables' halving row as the teacher (100 simulations, rollout leaves)
+    python recipes/distill_search.py --cell cut1_k0_b3 --teacher halving --episodes 2500
+
+``--teacher`` picks the search (:data:`TEACHERS`): ``value``, the value-leaf PUCT search
+above (the default), or ``halving``, the cell's sequential-halving row of the tables
+(``cell_results.search_setting("halving", cell)``, the network's greedy rollouts as leaves).
 
 A candidate is then judged like any other (``docs/training.md``): paired against the
 committed network on fresh generated sequences (``recipes/evaluate.py --against``) and
@@ -37,7 +43,8 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # the sibling recipe
 
-from cell_results import CELLS, cell_env, file_digest, item_model, search_kwargs, value_file  # noqa: E402
+from cell_results import (CELLS, cell_env, file_digest, item_model, search_kwargs, search_setting,  # noqa: E402
+                          value_file)
 
 import torch  # noqa: E402
 
@@ -56,7 +63,8 @@ from rlpack.planners import make_mcts  # noqa: E402
 SEED = 37  # generated training sequences: a training seed no run has used (0..36 are spent)
 EVAL_SEED = 1_000_003  # the training runs' held-out generated sequences (selection only)
 EVAL_NUM = 200
-SIMULATIONS = 1000  # the tables' value-leaf budget at b=1
+#: --teacher -> (its simulations a decision, the tables' budget; its leaves; its root selection)
+TEACHERS = {"value": (1000, "utilization", "puct"), "halving": (100, "rollout", "halving")}
 CHUNK = 100  # episodes searched side by side (one batch of trees), and written, at a time
 EPOCHS = 4
 BATCH = 256
@@ -73,7 +81,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--episodes", type=int, default=2000, help="episodes to label in all")
     p.add_argument("--collect-minutes", type=float, default=60.0,
                    help="label no chunk that would end past this, by the last chunk's time (0: fit what is there)")
-    p.add_argument("--simulations", type=int, default=SIMULATIONS)
+    p.add_argument("--teacher", choices=list(TEACHERS), default="value",
+                   help="the labelling search: value-leaf PUCT, or the tables' halving row (rollout leaves)")
+    p.add_argument("--simulations", type=int, default=None, help="default: the teacher's (TEACHERS)")
     p.add_argument("--chunk", type=int, default=CHUNK, help="episodes searched side by side and written at a time")
     p.add_argument("--first-chunk", type=int, default=0,
                    help="label chunks from this index on (a second process on the same labels takes later chunks)")
@@ -89,6 +99,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true", help="keep the chunks already in the run")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
+    if args.simulations is None:
+        args.simulations = TEACHERS[args.teacher][0]
     if args.chunk < 1 or args.episodes < args.chunk or args.episodes % args.chunk:
         p.error(f"--episodes must be a positive multiple of --chunk {args.chunk}, got {args.episodes}")
     if not 0 <= args.first_chunk < args.episodes // args.chunk:
@@ -98,6 +110,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if not args.departure_weight > 0:
         p.error(f"--departure-weight must be > 0, got {args.departure_weight}")
     return args
+
+
+def teacher_kwargs(cell, source: pathlib.Path, teacher: str, simulations: int) -> dict:
+    """The MCTS arguments of a ``teacher`` (:data:`TEACHERS`) over the network ``source``:
+    non-oracle, unseen items from the cell's training frequencies, as in the tables' rows."""
+    _, leaves, root = TEACHERS[teacher]
+    items = item_model(cell, "training")
+    if leaves == "utilization":
+        return search_kwargs(cell, source, simulations, items, leaf_eval=leaves,
+                             value_checkpoint=str(value_file(cell, source)), **search_setting(root, cell.name))
+    return search_kwargs(cell, source, simulations, items, **search_setting(root, cell.name))
 
 
 def label_chunk(cell, net, planner: dict, keys: list[str], first: int, num: int, seed: int):
@@ -121,8 +144,9 @@ def distilled_record(source: pathlib.Path, args: argparse.Namespace, run: pathli
     (``rlpack.algorithms.common.RECORD_KEYS``): the search loop as the last stage (non-oracle,
     the training frequencies' unseen items; ``states`` searched frames, ``updates`` fit steps)
     on top of the record of ``source``, the network it started from (``earlier``)."""
+    _, leaves, root = TEACHERS[args.teacher]
     config = {"init_network": str(source), "rl_iterations": 0, "oracle": False, "item_model": "training",
-              "simulations": args.simulations, "leaf_eval": "utilization", "play": "network",
+              "simulations": args.simulations, "leaf_eval": leaves, "root_selection": root, "play": "network",
               "policy_target": args.target, "departure_weight": args.departure_weight, "lr": args.lr,
               "seed": args.seed, "run_dir": str(run)}
     return {"algorithm": "search distillation", "frames": states, "updates": updates,
@@ -149,11 +173,12 @@ def main(argv: list[str] | None = None) -> dict:
     source = cell.network_path
     net = load_network(source).set_precision(resolve_precision("auto"))
     keys = observation_keys(net)
-    planner = search_kwargs(cell, source, args.simulations, item_model(cell, "training"),
-                            leaf_eval="utilization", value_checkpoint=str(value_file(cell, source)))
+    planner = teacher_kwargs(cell, source, args.teacher, args.simulations)
 
     meta = {"cell": cell.name, "network_sha256": file_digest(source), "simulations": args.simulations,
             "chunk": args.chunk, "seed": args.seed}
+    if args.teacher != "value":  # labels of the value teacher written before --teacher keep their meta
+        meta["teacher"] = args.teacher
     meta_path = labels / "labels.json"
     if meta_path.exists() and json.loads(meta_path.read_text()) != meta:
         raise SystemExit(f"{labels} was labelled with {meta_path.read_text()}; this run asks for {meta}: "
@@ -210,7 +235,7 @@ def main(argv: list[str] | None = None) -> dict:
                             distilled={"episodes": len(chunks) * args.chunk, "epoch": epoch,
                                        "held_out": score, "held_out_start": start})
         updates += int(stats["pretrain/updates"])
-    summary = {"cell": cell.name, "network": str(source), "simulations": args.simulations,
+    summary = {"cell": cell.name, "network": str(source), "teacher": args.teacher, "simulations": args.simulations,
                "states": int(data.shape[0]), "episodes": len(chunks) * args.chunk, "search_agrees": agree,
                "held_out_curve": curve, "best_epoch": best_epoch, "target": args.target,
                "departure_weight": args.departure_weight, "eval_num": args.eval_num,

@@ -76,6 +76,31 @@ def test_distill_search_recipe_labels_resumes_and_fits(tmp_path):
     assert label.startswith("AlphaBPP network") and "self-critical RL + search loop (non-oracle" in label
 
 
+def test_distill_search_recipe_takes_the_halving_row_as_teacher(tmp_path):
+    """--teacher halving labels with the tables' halving search (rollout leaves, no value
+    file), records it, and its labels are not mixed with another teacher's."""
+    ns = runpy.run_path(str(ROOT / "recipes" / "distill_search.py"), run_name="recipe")
+    results = runpy.run_path(str(ROOT / "recipes" / "cell_results.py"), run_name="recipe")
+    cell = results["CELLS"]["rs_k0_b3"]
+    kwargs = ns["teacher_kwargs"](cell, cell.network_path, "halving", 8)
+    assert kwargs["root_selection"] == "halving" and "value_checkpoint" not in kwargs
+    assert {k: kwargs[k] for k in ("considered_actions", "q_scale")} == {
+        k: results["search_setting"]("halving", "rs_k0_b3")[k] for k in ("considered_actions", "q_scale")}
+    assert ns["parse_args"](["--cell", "rs_k0_b3", "--teacher", "halving"]).simulations == 100
+    assert ns["parse_args"](["--cell", "rs_k0_b3"]).simulations == 1000
+    run = tmp_path / "run"
+    common = ["--cell", "rs_k0_b3", "--simulations", "4", "--chunk", "1", "--eval-num", "1",
+              "--epochs", "1", "--episodes", "1", "--run-dir", str(run), "--target", "action"]
+    summary = ns["main"]([*common, "--teacher", "halving"])
+    assert summary["teacher"] == "halving" and summary["states"] > 0
+    assert json.loads((run / "labels" / "labels.json").read_text())["teacher"] == "halving"
+    with pytest.raises(SystemExit, match="same settings"):
+        ns["main"]([*common, "--resume"])  # the value teacher on the halving teacher's labels
+    record = ns["distilled_record"](cell.network_path, ns["parse_args"](common[:2] + ["--teacher", "halving"]),
+                                    run, states=1, updates=1, seconds=1.0, argv=None)
+    assert record["config"]["root_selection"] == "halving" and record["config"]["leaf_eval"] == "rollout"
+
+
 def test_fit_policy_fits_a_distribution_target():
     """A one-hot target distribution is the same loss as its action; a soft one moves the
     policy towards it; a missing target key is named."""
