@@ -116,11 +116,9 @@ def teacher_kwargs(cell, source: pathlib.Path, teacher: str, simulations: int) -
     """The MCTS arguments of a ``teacher`` (:data:`TEACHERS`) over the network ``source``:
     non-oracle, unseen items from the cell's training frequencies, as in the tables' rows."""
     _, leaves, root = TEACHERS[teacher]
-    items = item_model(cell, "training")
-    if leaves == "utilization":
-        return search_kwargs(cell, source, simulations, items, leaf_eval=leaves,
-                             value_checkpoint=str(value_file(cell, source)), **search_setting(root, cell.name))
-    return search_kwargs(cell, source, simulations, items, **search_setting(root, cell.name))
+    value = {"leaf_eval": leaves, "value_checkpoint": str(value_file(cell, source))} if leaves == "utilization" else {}
+    return search_kwargs(cell, source, simulations, item_model(cell, "training"), **value,
+                         **search_setting(root, cell.name))
 
 
 def label_chunk(cell, net, planner: dict, keys: list[str], first: int, num: int, seed: int):

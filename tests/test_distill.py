@@ -86,6 +86,8 @@ def test_distill_search_recipe_takes_the_halving_row_as_teacher(tmp_path):
     assert kwargs["root_selection"] == "halving" and "value_checkpoint" not in kwargs
     assert {k: kwargs[k] for k in ("considered_actions", "q_scale")} == {
         k: results["search_setting"]("halving", "rs_k0_b3")[k] for k in ("considered_actions", "q_scale")}
+    value = ns["teacher_kwargs"](cell, cell.network_path, "value", 8)
+    assert value["leaf_eval"] == "utilization" and "root_selection" not in value  # PUCT, the cell's value file
     assert ns["parse_args"](["--cell", "rs_k0_b3", "--teacher", "halving"]).simulations == 100
     assert ns["parse_args"](["--cell", "rs_k0_b3"]).simulations == 1000
     run = tmp_path / "run"
