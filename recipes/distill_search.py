@@ -22,6 +22,14 @@ replaces the last fit's candidate)::
     # the tables' halving row as the teacher (100 simulations, rollout leaves)
     python recipes/distill_search.py --cell cut1_k0_b3 --teacher halving --episodes 2500
 
+``--archive DIR`` also keeps every chunk compressed in ``DIR`` (``chunk_NNNN.npz``, exact,
+with the labels' ``labels.json``), a folder that can be committed: ``--resume`` on a new
+checkout restores the chunks from it before it labels more. ``--epochs 0`` labels (and
+archives) only, with no fit::
+
+    python recipes/distill_search.py --cell cut1_k0_b3 --teacher halving --seed 39 --resume \
+        --episodes 2500 --epochs 0 --archive docs/studies/labels/cut1_k0_b3_halving_s39
+
 ``--teacher`` picks the search (:data:`TEACHERS`): ``value``, the value-leaf PUCT search
 above (the default), or ``halving``, the cell's sequential-halving row of the tables
 (``cell_results.search_setting("halving", cell)``, the network's greedy rollouts as leaves).
@@ -47,11 +55,12 @@ from cell_results import (CELLS, cell_env, file_digest, item_model, search_kwarg
                           value_file)
 
 import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
 
 from rlpack.algorithms.common import network_record  # noqa: E402
 from rlpack.algorithms.imitation import TeacherLabels, fit_policy  # noqa: E402
 from rlpack.algorithms.value_fit import policy_episodes  # noqa: E402
-from rlpack.atomic import write_json  # noqa: E402
+from rlpack.atomic import read_npz, torch_save, write_json, write_npz  # noqa: E402
 from rlpack.data import make_sequences, pad_sequences  # noqa: E402
 from rlpack.envs import PackingEnv  # noqa: E402
 from rlpack.evaluation import evaluate, load_dataset, set_threads  # noqa: E402
@@ -88,7 +97,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--first-chunk", type=int, default=0,
                    help="label chunks from this index on (a second process on the same labels takes later chunks)")
     p.add_argument("--eval-num", type=int, default=EVAL_NUM, help="held-out generated sequences")
-    p.add_argument("--epochs", type=int, default=EPOCHS)
+    p.add_argument("--epochs", type=int, default=EPOCHS, help="0: label (and archive) only, no fit")
     p.add_argument("--lr", type=float, default=LR)
     p.add_argument("--target", choices=list(TARGETS), default="visits",
                    help="what the policy fits: the search's root visits (the paper's) or its move, one-hot")
@@ -96,7 +105,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="weight of the states where the search's move is not the network's (1: all equal)")
     p.add_argument("--seed", type=int, default=SEED)
     p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default runs/distill_CELL")
-    p.add_argument("--resume", action="store_true", help="keep the chunks already in the run")
+    p.add_argument("--resume", action="store_true", help="keep the chunks already in the run (or the archive)")
+    p.add_argument("--archive", type=pathlib.Path, default=None,
+                   help="a folder to keep the chunks in too, compressed, and to restore missing ones from")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
     if args.simulations is None:
@@ -105,8 +116,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--episodes must be a positive multiple of --chunk {args.chunk}, got {args.episodes}")
     if not 0 <= args.first_chunk < args.episodes // args.chunk:
         p.error(f"--first-chunk must be in [0, {args.episodes // args.chunk}), got {args.first_chunk}")
-    if min(args.epochs, args.simulations, args.eval_num) < 1 or args.lr <= 0:
-        p.error("--epochs, --simulations and --eval-num must be >= 1 and --lr > 0")
+    if min(args.simulations, args.eval_num) < 1 or args.epochs < 0 or args.lr <= 0:
+        p.error("--simulations and --eval-num must be >= 1, --epochs >= 0 and --lr > 0")
     if not args.departure_weight > 0:
         p.error(f"--departure-weight must be > 0, got {args.departure_weight}")
     return args
@@ -134,6 +145,32 @@ def label_chunk(cell, net, planner: dict, keys: list[str], first: int, num: int,
     data = data.rename_key_("teacher_mcts_policy", "mcts_policy").rename_key_(
         "teacher_action", "search_action").rename_key_("action", "network_action")
     return data.select(*state_keys, "mcts_policy", "search_action", "network_action")  # a chunk's format
+
+
+def chunk_names(folder: pathlib.Path, suffix: str) -> set[str]:
+    """The chunk names (``chunk_NNNN``) ``folder`` holds as ``*.suffix`` files."""
+    return {p.stem for p in folder.glob(f"chunk_*.{suffix}")}
+
+
+def archive_chunks(labels: pathlib.Path, archive: pathlib.Path) -> int:
+    """Write each chunk of ``labels`` that ``archive`` lacks to ``archive/chunk_NNNN.npz``
+    (compressed, exact); the number written."""
+    new = sorted(chunk_names(labels, "pt") - chunk_names(archive, "npz"))
+    for name in new:
+        data = torch.load(labels / f"{name}.pt", weights_only=False)
+        write_npz(archive / f"{name}.npz", dict(data.items()))
+    return len(new)
+
+
+def restore_chunks(archive: pathlib.Path, labels: pathlib.Path) -> int:
+    """Write each chunk of ``archive`` that ``labels`` lacks back as ``labels/chunk_NNNN.pt``
+    (the collector's own format); the number restored."""
+    new = sorted(chunk_names(archive, "npz") - chunk_names(labels, "pt"))
+    for name in new:
+        tensors = read_npz(archive / f"{name}.npz")
+        states = next(iter(tensors.values())).shape[0]
+        torch_save(TensorDict(tensors, batch_size=[states]), labels / f"{name}.pt")
+    return len(new)
 
 
 def distilled_record(source: pathlib.Path, args: argparse.Namespace, run: pathlib.Path, states: int,
@@ -165,8 +202,10 @@ def main(argv: list[str] | None = None) -> dict:
     cell = CELLS[args.cell]
     run = args.run_dir or pathlib.Path("runs") / f"distill_{cell.name}"
     labels = run / "labels"
-    if labels.is_dir() and any(labels.glob("chunk_*.pt")) and not args.resume:
-        raise SystemExit(f"{labels} already holds chunks: pass --resume to keep them, or another --run-dir")
+    for folder, suffix in ((labels, "pt"), (args.archive, "npz")):
+        if folder is not None and chunk_names(folder, suffix) and not args.resume:
+            raise SystemExit(f"{folder} already holds chunks: pass --resume to keep them, or another "
+                             f"{'--run-dir' if folder == labels else '--archive'}")
     labels.mkdir(parents=True, exist_ok=True)
     source = cell.network_path
     net = load_network(source).set_precision(resolve_precision("auto"))
@@ -177,11 +216,14 @@ def main(argv: list[str] | None = None) -> dict:
             "chunk": args.chunk, "seed": args.seed}
     if args.teacher != "value":  # labels of the value teacher written before --teacher keep their meta
         meta["teacher"] = args.teacher
-    meta_path = labels / "labels.json"
-    if meta_path.exists() and json.loads(meta_path.read_text()) != meta:
-        raise SystemExit(f"{labels} was labelled with {meta_path.read_text()}; this run asks for {meta}: "
-                         f"pass the same settings, or another --run-dir")
-    write_json(meta_path, meta)
+    for folder in (labels, args.archive) if args.archive else (labels,):
+        meta_path = folder / "labels.json"
+        if meta_path.exists() and json.loads(meta_path.read_text()) != meta:
+            raise SystemExit(f"{folder} was labelled with {meta_path.read_text()}; this run asks for {meta}: "
+                             f"pass the same settings, or another folder")
+        write_json(meta_path, meta)
+    if args.archive and (restored := restore_chunks(args.archive, labels)):
+        print(f"{cell.name}: {restored} chunks restored from {args.archive}", flush=True)
 
     t0, last_chunk_s = time.perf_counter(), 0.0
     for index in range(args.first_chunk, args.episodes // args.chunk):
@@ -200,9 +242,16 @@ def main(argv: list[str] | None = None) -> dict:
         agree = float((data["search_action"] == data["network_action"]).float().mean())
         print(f"{cell.name}: chunk {index}: {data.shape[0]} states, the search agrees with the "
               f"network at {agree:.3f}, {(time.perf_counter() - t0) / 60:.1f} min", flush=True)
+        if args.archive:
+            archive_chunks(labels, args.archive)
+    if args.archive:
+        archive_chunks(labels, args.archive)  # a side-by-side collector's chunks, and earlier ones
     chunks = sorted(labels.glob("chunk_*.pt"))
     if not chunks:
         raise SystemExit(f"no labels in {labels} to fit")
+    if args.epochs == 0:
+        print(f"{cell.name}: {len(chunks)} chunks labelled; --epochs 0: no fit", flush=True)
+        return {"cell": cell.name, "teacher": args.teacher, "episodes": len(chunks) * args.chunk}
     data = torch.cat([torch.load(c, weights_only=False) for c in chunks])
     departed = (data["search_action"] != data["network_action"]).reshape(-1)
     data.set("weight", 1.0 + (args.departure_weight - 1.0) * departed.float())

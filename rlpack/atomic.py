@@ -20,7 +20,7 @@ import json
 import os
 import pathlib
 import tempfile
-from typing import IO, Any, Iterator, Sequence
+from typing import IO, Any, Iterator, Mapping, Sequence
 
 
 def _umask() -> int:
@@ -139,3 +139,40 @@ def merge_row(path: str | os.PathLike, row: dict, key: Sequence[str], descriptio
                                                                    "rows": []}
         doc["rows"] = [r for r in doc["rows"] if any(r.get(k) != row[k] for k in key)] + [row]
         write_json(path, doc)
+
+
+def write_npz(path: str | os.PathLike, tensors: Mapping[str, Any]) -> None:
+    """Write named tensors to a compressed ``.npz`` at ``path`` atomically: exact, each
+    array keeps its dtype and shape (:func:`read_npz` reads them back as tensors).
+
+    For data a later run needs that is too large to commit as ``torch.save`` writes it
+    (a run's labels, mostly zeros and small integers, compress about tenfold).
+
+    Examples:
+        >>> import tempfile, os, torch
+        >>> path = os.path.join(tempfile.mkdtemp(), "labels.npz")
+        >>> write_npz(path, {"action": torch.tensor([3, 1]), "mask": torch.tensor([True, False])})
+        >>> read_npz(path)["action"]
+        tensor([3, 1])
+    """
+    import numpy as np
+    import torch
+
+    arrays = {}
+    for name, tensor in tensors.items():
+        if not isinstance(name, str) or not isinstance(tensor, torch.Tensor):
+            raise TypeError(f"write_npz takes str names of tensors, got {name!r}: {type(tensor).__name__}")
+        if tensor.dtype == torch.bfloat16:
+            raise TypeError(f"write_npz: {name!r} is bfloat16, which numpy has no dtype for")
+        arrays[name] = tensor.detach().cpu().numpy()
+    with atomic_open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
+
+
+def read_npz(path: str | os.PathLike) -> dict[str, Any]:
+    """The tensors :func:`write_npz` wrote to ``path``, by name."""
+    import numpy as np
+    import torch
+
+    with np.load(path, allow_pickle=False) as arrays:
+        return {name: torch.from_numpy(arrays[name].copy()) for name in arrays.files}

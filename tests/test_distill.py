@@ -103,6 +103,34 @@ def test_distill_search_recipe_takes_the_halving_row_as_teacher(tmp_path):
     assert record["config"]["root_selection"] == "halving" and record["config"]["leaf_eval"] == "rollout"
 
 
+def test_distill_search_recipe_archives_and_restores_its_labels(tmp_path):
+    """--archive keeps each chunk compressed and exact; a new run dir with --resume restores
+    them before it labels more; --epochs 0 labels only; the archive's settings are kept."""
+    ns = runpy.run_path(str(ROOT / "recipes" / "distill_search.py"), run_name="recipe")
+    archive = tmp_path / "archive"
+    common = ["--cell", "rs_k0_b1", "--simulations", "2", "--chunk", "1", "--eval-num", "1",
+              "--archive", str(archive), "--target", "action"]
+    first = ns["main"]([*common, "--run-dir", str(tmp_path / "a"), "--episodes", "1", "--epochs", "0"])
+    assert first == {"cell": "rs_k0_b1", "teacher": "value", "episodes": 1}
+    assert not (tmp_path / "a" / "distill.json").exists()  # no fit
+    assert sorted(p.name for p in archive.iterdir()) == ["chunk_0000.npz", "labels.json"]
+    assert (archive / "labels.json").read_text() == (tmp_path / "a" / "labels" / "labels.json").read_text()
+    with pytest.raises(SystemExit, match="--resume"):  # the archive holds chunks: keeping them is asked for
+        ns["main"]([*common, "--run-dir", str(tmp_path / "b"), "--episodes", "1", "--epochs", "0"])
+    ns["main"]([*common, "--run-dir", str(tmp_path / "b"), "--episodes", "2", "--epochs", "0", "--resume"])
+    original = torch.load(tmp_path / "a" / "labels" / "chunk_0000.pt", weights_only=False)
+    restored = torch.load(tmp_path / "b" / "labels" / "chunk_0000.pt", weights_only=False)
+    assert restored.shape == original.shape and set(restored.keys()) == set(original.keys())
+    for key in original.keys():
+        assert restored[key].dtype == original[key].dtype and torch.equal(restored[key], original[key])
+    assert (archive / "chunk_0001.npz").exists()  # the chunk labelled after the restore, archived
+    with pytest.raises(SystemExit, match="same settings"):
+        ns["main"]([*common, "--run-dir", str(tmp_path / "c"), "--episodes", "1", "--epochs", "0",
+                    "--resume", "--teacher", "halving"])
+    with pytest.raises(SystemExit):
+        ns["parse_args"](["--cell", "rs_k0_b1", "--epochs", "-1"])
+
+
 def test_fit_policy_fits_a_distribution_target():
     """A one-hot target distribution is the same loss as its action; a soft one moves the
     policy towards it; a missing target key is named."""

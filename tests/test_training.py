@@ -193,6 +193,23 @@ def test_atomic_files_get_the_usual_mode(tmp_path):
     assert (tmp_path / "r.json").stat().st_mode & 0o777 == 0o666 & ~mask
 
 
+def test_npz_files_keep_tensors_exact_and_reject_what_they_cannot(tmp_path):
+    import torch
+
+    from rlpack.atomic import read_npz, write_npz
+
+    tensors = {"visits": torch.rand(3, 5), "mask": torch.rand(3, 5) > 0.5, "action": torch.tensor([4, 0, 2])}
+    write_npz(tmp_path / "c.npz", tensors)
+    back = read_npz(tmp_path / "c.npz")
+    assert set(back) == set(tensors)
+    assert all(back[k].dtype == v.dtype and torch.equal(back[k], v) for k, v in tensors.items())
+    with pytest.raises(TypeError, match="bfloat16"):
+        write_npz(tmp_path / "d.npz", {"x": torch.zeros(2, dtype=torch.bfloat16)})
+    with pytest.raises(TypeError, match="str names"):
+        write_npz(tmp_path / "d.npz", {1: torch.zeros(2)})
+    assert not (tmp_path / "d.npz").exists()  # nothing half-written
+
+
 def test_merges_under_the_lock_lose_no_rows(tmp_path):
     """Processes merging rows into one results file side by side (each read-merge-write
     under ``locked``) keep every row."""
