@@ -202,10 +202,9 @@ def main(argv: list[str] | None = None) -> dict:
     cell = CELLS[args.cell]
     run = args.run_dir or pathlib.Path("runs") / f"distill_{cell.name}"
     labels = run / "labels"
-    for folder, suffix in ((labels, "pt"), (args.archive, "npz")):
+    for folder, suffix, flag in ((labels, "pt", "--run-dir"), (args.archive, "npz", "--archive")):
         if folder is not None and chunk_names(folder, suffix) and not args.resume:
-            raise SystemExit(f"{folder} already holds chunks: pass --resume to keep them, or another "
-                             f"{'--run-dir' if folder == labels else '--archive'}")
+            raise SystemExit(f"{folder} already holds chunks: pass --resume to keep them, or another {flag}")
     labels.mkdir(parents=True, exist_ok=True)
     source = cell.network_path
     net = load_network(source).set_precision(resolve_precision("auto"))
@@ -234,10 +233,8 @@ def main(argv: list[str] | None = None) -> dict:
             break  # the next chunk would end past the budget
         chunk_t0 = time.perf_counter()
         data = label_chunk(cell, net, planner, keys, index * args.chunk, args.chunk, args.seed)
-        tmp = path.with_suffix(".tmp")
         data.set("label_seconds", torch.full((data.shape[0],), (time.perf_counter() - chunk_t0) / data.shape[0]))
-        torch.save(data, tmp)
-        tmp.replace(path)
+        torch_save(data, path)
         last_chunk_s = time.perf_counter() - chunk_t0
         agree = float((data["search_action"] == data["network_action"]).float().mean())
         print(f"{cell.name}: chunk {index}: {data.shape[0]} states, the search agrees with the "

@@ -146,7 +146,8 @@ def write_npz(path: str | os.PathLike, tensors: Mapping[str, Any]) -> None:
     array keeps its dtype and shape (:func:`read_npz` reads them back as tensors).
 
     For data a later run needs that is too large to commit as ``torch.save`` writes it
-    (a run's labels, mostly zeros and small integers, compress about tenfold).
+    (a run's labels, mostly zeros and small integers: a 5.3 MB chunk of search labels
+    becomes 0.12 MB).
 
     Examples:
         >>> import tempfile, os, torch
