@@ -9,12 +9,24 @@
 # log fit.log, its summary distill.json and its candidate network_best.pt (if one beat the
 # start on the held-out sequences), whose record names that folder. Two of these may run side
 # by side on the same labels with different settings. Flags after RUN_DIR go to the recipe
-# last, so they override (the labels' own --chunk / --simulations, a test's sizes). Run it
+# last, so they override (the labels' own --chunk / --simulations, a test's sizes). With
+# `--archive DIR` among them, a checkout without RUN_DIR/labels gets them back from the
+# committed archive (the first fit restores them) instead of a separate restore run. Run it
 # from the repo root.
 set -euo pipefail
 cell=$1; configs=$2; run=${3:-runs/distill_$cell}; shift $(( $# < 3 ? $# : 3 ))
 python=${PYTHON:-.venv/bin/python}
 [ -f recipes/distill_search.py ] || { echo "distill_grid: run it from the repo root" >&2; exit 2; }
+archive=; previous=
+for flag in "$@"; do
+  if [ "$previous" = --archive ]; then archive=$flag; fi
+  case $flag in --archive=*) archive=${flag#--archive=} ;; esac
+  previous=$flag
+done
+if [ -n "$archive" ]; then
+  [ -d "$archive" ] || { echo "distill_grid: no archive at $archive" >&2; exit 2; }
+  mkdir -p "$run/labels"
+fi
 [ -d "$run/labels" ] || { echo "distill_grid: no labels at $run/labels" >&2; exit 2; }
 labels=$(cd "$run/labels" && pwd)
 for c in $configs; do

@@ -193,3 +193,26 @@ def test_distill_grid_script_fits_each_setting_on_shared_labels(tmp_path):
     missing = subprocess.run(["bash", "scripts/distill_grid.sh", "rs_k0_b1", "5:3e-4", str(tmp_path / "none")],
                              cwd=ROOT, capture_output=True, text=True)
     assert missing.returncode == 2 and "no labels" in missing.stderr
+
+
+def test_distill_grid_script_restores_labels_from_an_archive(tmp_path):
+    """With ``--archive DIR``, scripts/distill_grid.sh fits a run folder that has no labels yet
+    on the chunks the archive holds, restored exactly; a missing archive is named."""
+    ns = runpy.run_path(str(ROOT / "recipes" / "distill_search.py"), run_name="recipe")
+    archive = tmp_path / "archive"
+    sizes = ["--simulations", "2", "--chunk", "2", "--eval-num", "2", "--epochs", "1"]
+    ns["main"](["--cell", "rs_k0_b1", "--episodes", "2", "--run-dir", str(tmp_path / "labelled"),
+                "--archive", str(archive), *sizes, "--epochs", "0"])
+    fresh = tmp_path / "fresh"
+    env = {**os.environ, "PYTHON": sys.executable}
+    out = subprocess.run(["bash", "scripts/distill_grid.sh", "rs_k0_b1", "5:3e-4", str(fresh), *sizes,
+                          "--archive", str(archive)], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    restored = torch.load(fresh / "labels" / "chunk_0000.pt", weights_only=False)
+    original = torch.load(tmp_path / "labelled" / "labels" / "chunk_0000.pt", weights_only=False)
+    assert set(restored.keys()) == set(original.keys())
+    assert all(torch.equal(restored[k], original[k]) for k in original.keys())
+    assert json.loads((fresh / "grid" / "w5_lr3e-4" / "distill.json").read_text())["states"] == original.shape[0]
+    missing = subprocess.run(["bash", "scripts/distill_grid.sh", "rs_k0_b1", "5:3e-4", str(tmp_path / "other"),
+                              f"--archive={tmp_path / 'none'}"], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert missing.returncode == 2 and "no archive" in missing.stderr
