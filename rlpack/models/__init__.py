@@ -18,6 +18,7 @@ from .features import num_channels, observation_planes
 from .modules import (NetworkPolicy, make_actor_critic, make_policy_value, masked_distribution,
                       masked_logits, observation_keys)
 from .precision import PRECISIONS, bf16_is_fast, resolve_precision
+from .soup import average_networks
 
 __all__ = [
     "CheckpointError",
@@ -30,6 +31,7 @@ __all__ = [
     "PackingNet",
     "VALUE_TARGET",
     "ValueHeadBoundError",
+    "average_networks",
     "bf16_is_fast",
     "conv_trunk",
     "from_env",
