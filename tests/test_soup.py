@@ -1,4 +1,5 @@
-"""Weight soups (rlpack.models.soup) and their recipe (recipes/soup_networks.py)."""
+"""Networks combined: weight soups (rlpack.models.soup, recipes/soup_networks.py) and logit
+ensembles (rlpack.models.EnsemblePolicy, the "ensemble" policy)."""
 
 import pathlib
 import sys
@@ -7,7 +8,11 @@ import pytest
 import torch
 
 from rlpack.envs import PackingEnv
-from rlpack.models import EnvShape, NetConfig, NetworkPolicy, PackingNet, load_network, save_checkpoint
+from rlpack.evaluation import evaluate, load_dataset
+from rlpack.models import (EnsemblePolicy, EnvShape, NetConfig, NetworkPolicy, PackingNet, load_network,
+                           save_checkpoint)
+from rlpack.models.masking import masked_logits
+from rlpack.policies import make_policy
 from rlpack.models.soup import average_networks
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "recipes"))
@@ -99,3 +104,42 @@ def test_soup_module_examples_run():
     from rlpack.models import soup
 
     assert doctest.testmod(soup).failed == 0
+
+
+def test_ensemble_plays_the_argmax_of_the_mean_log_policy():
+    env = PackingEnv(batch_size=6, bin_size=(4, 4, 4), size_range=(1, 2), seed=3)
+    a, b = _net(1), _net(2, mask_planes=True)  # members may read different planes
+    policy = EnsemblePolicy([a, b])
+    td = env.reset()
+    for _ in range(4):
+        mask = td["action_mask"]
+        mean = (masked_logits(a.policy_logits(td["height_map"], td["buffer"]), mask).log_softmax(-1)
+                + masked_logits(b.policy_logits(td["height_map"], td["buffer"], mask),
+                                mask).log_softmax(-1)) / 2
+        action = policy(td.clone())["action"]
+        assert torch.equal(action, mean.argmax(-1))
+        assert bool(mask.gather(-1, action[:, None]).all())  # only feasible moves
+        td = env.step(td.set("action", action))["next"]
+
+
+def test_ensemble_of_copies_plays_as_the_network(tmp_path):
+    torch.manual_seed(4)
+    path = save_checkpoint(tmp_path / "net.pt", PackingNet(EnvShape((10, 10, 10)), "tiny"))
+    data = load_dataset("cut1", first=0, num=4, seed=5)
+    alone = evaluate("network", data, policy_kwargs={"checkpoint": str(path)})
+    twice = evaluate("ensemble", data,
+                     policy_kwargs={"checkpoints": [str(path), str(path)]})
+    assert torch.equal(alone.utilization, twice.utilization)
+
+
+def test_ensemble_names_what_is_wrong(tmp_path):
+    env = PackingEnv(batch_size=1, bin_size=(4, 4, 4))
+    with pytest.raises(ValueError, match="at least two networks"):
+        EnsemblePolicy([_net(0)])
+    with pytest.raises(ValueError, match="member 1 is for"):
+        EnsemblePolicy([_net(0), PackingNet(EnvShape((4, 4, 4), buffer_size=2), "tiny")])
+    with pytest.raises(ValueError, match="needs a list of checkpoints"):
+        make_policy("ensemble", env, checkpoints="one.pt")
+    other = save_checkpoint(tmp_path / "b2.pt", PackingNet(EnvShape((4, 4, 4), buffer_size=2), "tiny"))
+    with pytest.raises(ValueError, match="buffer_size=2"):
+        make_policy("ensemble", env, checkpoints=[str(other), str(other)])

@@ -9,6 +9,8 @@
   flat action) and a ``ValueOperator`` for PPO / A2C / ACKTR.
 * :class:`NetworkPolicy`: a greedy or sampling policy module that writes
   ``action`` (``--policy network --checkpoint PATH`` of the evaluation recipe).
+* :class:`EnsemblePolicy`: the greedy move of several networks' mean masked
+  log-policy, a logit ensemble (``--policy ensemble``).
 
 All read only the fair observation keys ``height_map``, ``buffer``, ``lookahead``
 (when the net was built with lookahead) and ``action_mask``.
@@ -237,5 +239,62 @@ class NetworkPolicy(TensorDictModuleBase):
                                        generator=self._generator)
             action = action.reshape(scores.shape[:-1])
         action = torch.where(mask.any(-1), action, 0)
+        tensordict.set("action", action)
+        return tensordict
+
+
+class EnsemblePolicy(TensorDictModuleBase):
+    """Write ``action``: the argmax of several networks' mean masked log-policy.
+
+    A logit ensemble (a product of the members' policies): each member reads only its own
+    observation keys, so members may differ in architecture (mask or score planes, width),
+    not in buffer size or rotations. Greedy, without gradients; rows with no feasible
+    action get action 0.
+
+    Args:
+        nets: two or more networks.
+
+    Raises:
+        ValueError: fewer than two networks, or members for different env shapes.
+
+    Examples:
+        >>> from rlpack.envs import PackingEnv
+        >>> from rlpack.models import from_env
+        >>> env = PackingEnv(batch_size=2, bin_size=(4, 4, 4), size_range=(1, 2), seed=0)
+        >>> net = from_env(env, "tiny")
+        >>> td = env.reset()
+        >>> bool(torch.equal(EnsemblePolicy([net, net])(td.clone())["action"],
+        ...                  NetworkPolicy(net)(td.clone())["action"]))
+        True
+    """
+
+    def __init__(self, nets: Sequence[PackingNet]):
+        super().__init__()
+        if len(nets) < 2:
+            raise ValueError(f"an ensemble needs at least two networks, got {len(nets)}")
+        for i, net in enumerate(nets):
+            if net.shape != nets[0].shape:
+                raise ValueError(f"member {i} is for {net.shape}, member 0 for {nets[0].shape}")
+        self.nets = nn.ModuleList(nets)
+        self.member_keys = [observation_keys(net) for net in nets]
+        self.in_keys = list(dict.fromkeys([k for keys in self.member_keys for k in keys]
+                                          + ["action_mask"]))
+        self.out_keys = ["action"]
+
+    @classmethod
+    def from_checkpoints(cls, paths: Sequence, device: str | torch.device = "cpu",
+                         bin_size: Sequence[int] | None = None) -> "EnsemblePolicy":
+        """Load each member with :func:`~rlpack.models.load_network` (at ``bin_size``)."""
+        from .checkpoint import load_network
+
+        return cls([load_network(p, device, bin_size=bin_size) for p in paths])
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get("action_mask")
+        with torch.no_grad():
+            scores = sum(masked_logits(net.policy_logits(*[tensordict.get(k) for k in keys]),
+                                       mask).log_softmax(-1)
+                         for net, keys in zip(self.nets, self.member_keys))
+        action = torch.where(mask.any(-1), scores.argmax(-1), 0)
         tensordict.set("action", action)
         return tensordict

@@ -2,7 +2,8 @@
 
 ``make_policy(name, env, **kwargs)`` builds a TorchRL policy module for an env: it
 reads the env's observation keys and writes ``action``. ``"network"`` loads a
-checkpoint (``checkpoint=PATH``, greedy by default); ``"mcts"`` builds
+checkpoint (``checkpoint=PATH``, greedy by default); ``"ensemble"`` several
+(``checkpoints=[PATH, ...]``: the greedy move of their mean log-policy); ``"mcts"`` builds
 :func:`rlpack.planners.make_mcts` (``simulations``, ``rollout_policy``, ``oracle``,
 ``checkpoint``, ...). Add your own with :func:`register_policy`.
 
@@ -71,6 +72,22 @@ def _network(env, checkpoint: str | None = None, mode: str = "greedy", seed: int
                                          average_symmetries=average_symmetries)  # trained at another size: moved
 
 
+def _ensemble(env, checkpoints: list | None = None):
+    """Several trained networks acting as one: the greedy move of their mean masked
+    log-policy (:class:`rlpack.models.EnsemblePolicy`)."""
+    if not checkpoints or isinstance(checkpoints, str):
+        raise ValueError("policy 'ensemble' needs a list of checkpoints "
+                         "(--policy-kwargs '{\"checkpoints\": [PATH, PATH]}')")
+    from rlpack.models import EnsemblePolicy
+    from rlpack.models.checkpoint import check_network_fits
+
+    policy = EnsemblePolicy.from_checkpoints(checkpoints, device=env.device,
+                                             bin_size=tuple(env.bin_size))
+    for net, path in zip(policy.nets, checkpoints):
+        check_network_fits(net.shape, env, path)
+    return policy
+
+
 def _mcts(env, **kwargs):
     """The batched MCTS planner (imported lazily: numba kernels compile on first use)."""
     from rlpack.planners import make_mcts
@@ -81,6 +98,7 @@ def _mcts(env, **kwargs):
 #: name -> builder ``(env, **kwargs) -> policy module``
 POLICIES: dict[str, Callable] = {name: cls.from_env for name, cls in HEURISTICS.items()}
 POLICIES["network"] = _network
+POLICIES["ensemble"] = _ensemble
 POLICIES["mcts"] = _mcts
 
 
