@@ -15,8 +15,8 @@ from .checkpoint import (VALUE_TARGET, CheckpointError, load_checkpoint, load_ne
 from .cnn import (PRESETS, EnvShape, NetConfig, NoValueError, PackingNet, ValueHeadBoundError, conv_trunk,
                   from_env, parameter_count)
 from .features import num_channels, observation_planes
-from .modules import (EnsemblePolicy, NetworkPolicy, make_actor_critic, make_policy_value, masked_distribution,
-                      masked_logits, observation_keys)
+from .modules import (EnsemblePolicy, NetworkPolicy, make_actor_critic, make_policy_value,
+                      masked_distribution, masked_logits, observation_keys)
 from .precision import PRECISIONS, bf16_is_fast, resolve_precision
 from .soup import average_networks
 
