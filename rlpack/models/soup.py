@@ -37,8 +37,8 @@ def average_networks(nets: Sequence[PackingNet], weights: Sequence[float] | None
 
     Raises:
         ValueError: fewer than two members, a weight count or value that does not fit,
-            or members of different shapes, configs or weights (naming the first that
-            differs from member 0, and how).
+            or members of different shapes or configs (naming the first that differs
+            from member 0, and how).
 
     Examples:
         >>> from rlpack.models import EnvShape, PackingNet
@@ -58,20 +58,13 @@ def average_networks(nets: Sequence[PackingNet], weights: Sequence[float] | None
     total = sum(weights)
     first = nets[0]
     policy_only = any(n.value_head is None for n in nets)
-    members = [n.policy_only() if policy_only and n.value_head is not None else n for n in nets]
-    states = [{k: v.detach() for k, v in n.state_dict().items()} for n in members]
-    for i, (net, state) in enumerate(zip(members, states)):
+    members = [n.policy_only() if policy_only else n for n in nets]
+    for i, net in enumerate(members):  # one shape and config: the same weight names and shapes
         if net.shape != first.shape:
             raise ValueError(f"member {i} is for {net.shape}, member 0 for {first.shape}")
         if net.config != first.config:
             raise ValueError(f"member {i} has config {net.config}, member 0 {first.config}")
-        if state.keys() != states[0].keys():
-            raise ValueError(f"member {i} has weights {sorted(state.keys() ^ states[0].keys())} "
-                             f"that member 0 has not, or the other way round")
-        for key, value in state.items():
-            if value.shape != states[0][key].shape:
-                raise ValueError(f"member {i}'s {key} is {tuple(value.shape)}, member 0's "
-                                 f"{tuple(states[0][key].shape)}")
+    states = [n.state_dict() for n in members]
     mean = {}
     for key, value in states[0].items():
         if value.is_floating_point():
