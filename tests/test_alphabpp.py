@@ -393,6 +393,20 @@ def test_init_network_without_score_planes_gains_them_and_acts_as_it_did(tmp_pat
         a.close()
 
 
+def test_init_network_of_a_narrower_net_grows_to_the_config_width_and_acts_as_it_did(tmp_path):
+    first = AlphaBPP(tiny(seed=1))
+    first.export_network(tmp_path / "net.pt")
+    width = 2 * first.net.config.width
+    started = AlphaBPP(tiny(seed=2, net_width=width, init_network=str(tmp_path / "net.pt")))
+    assert started.net.config.width == width
+    td = started.env.reset()
+    obs = [td[k] for k in started.obs_keys]
+    assert torch.allclose(started.net.policy_logits(*obs), first.net.policy_logits(*obs), atol=1e-5)
+    started.iteration(0)  # and it trains
+    for a in (first, started):
+        a.close()
+
+
 def test_play_network_acts_greedily_and_keeps_the_search_targets():
     from rlpack.models import masked_logits
     algo = AlphaBPP(tiny(play="network", simulations=8))

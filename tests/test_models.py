@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from torch import nn
@@ -418,6 +420,36 @@ def test_score_planes_are_the_best_ranking_and_a_widened_network_acts_as_before(
         NetConfig(score_planes="worst")
     with pytest.raises(ValueError, match="bogus"):
         NetConfig(score_planes="best", score_rules="bogus")
+
+
+def test_a_widened_network_computes_the_same_and_its_new_planes_train(tmp_path):
+    env = _env(5, 5, 2, 1, 0, batch=4)
+    td = env.reset()
+    for value_head in ("linear", "pooled"):
+        net = PackingNet(EnvShape.from_env(env), NetConfig.preset(
+            "tiny", mask_planes=True, score_planes="best", score_prior=2.0, value_head=value_head))
+        wide = net.widened(3 * net.config.width)
+        assert wide.config == dataclasses.replace(net.config, width=3 * net.config.width)
+        obs = [td[k] for k in observation_keys(wide)]
+        assert torch.allclose(wide.policy_logits(*obs), net.policy_logits(*obs), atol=1e-5)
+        assert torch.allclose(wide.state_value(*obs), net.state_value(*obs), atol=1e-6)
+        old = net.config.width
+        for layer in list(wide.policy_trunk)[2::2]:  # the old planes read no new one
+            assert not layer.weight[:old, old:].any() and layer.weight[old:].any()
+        assert not wide.policy_head.weight[:, old:].any()
+        # one step of a policy loss moves the new planes' zero outgoing weights
+        opt = torch.optim.SGD(wide.policy_parameters(), lr=0.1)
+        wide.policy_logits(*obs).logsumexp(-1).sum().backward()
+        opt.step()
+        assert wide.policy_head.weight[:, old:].any()
+    # the policy-only network widens to a policy-only one; the file loads and acts
+    small = net.policy_only().widened(2 * net.config.width)
+    assert small.value_head is None and small.value_missing == "policy-only"
+    loaded = load_network(save_checkpoint(tmp_path / "wide.pt", small))
+    assert torch.allclose(loaded.policy_logits(*obs), net.policy_logits(*obs), atol=1e-5)
+    assert torch.equal(net.widened(net.config.width).policy_head.weight, net.policy_head.weight)
+    with pytest.raises(ValueError, match="narrower"):
+        net.widened(net.config.width - 1)
 
 
 def test_a_score_prior_adds_the_ranking_to_the_logits_and_a_large_one_acts_as_best():

@@ -382,7 +382,9 @@ class AlphaBPP(NetworkAlgorithm):
         one (:meth:`PackingNet.at_bin_size`). A linear value head cannot move, and a
         policy-only file has no value: this network's freshly initialised value weights
         are kept then (the policy moves). A start without this config's score planes
-        gains them at zero weight (:meth:`PackingNet.with_score_planes`)."""
+        gains them at zero weight (:meth:`PackingNet.with_score_planes`), and a start
+        narrower than this config's width grows to it (:meth:`PackingNet.widened`: the
+        same function, the new planes read at zero weight)."""
         start = load_network(path, self.cfg.device)
         self.start_record = network_record(path)
         if start.shape.bin_size != self.net.shape.bin_size:
@@ -391,6 +393,8 @@ class AlphaBPP(NetworkAlgorithm):
             start = start.with_score_planes(self.net.config.score_planes,
                                             self.net.config.score_rules,
                                             self.net.config.score_prior)
+        if start.config.width < self.net.config.width:
+            start = start.widened(self.net.config.width)
         if start.config != self.net.config or start.shape != self.net.shape:
             raise ValueError(f"init_network {path!r}: its network ({start.config}, "
                              f"{start.shape}) does not match this config's "

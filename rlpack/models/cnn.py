@@ -379,6 +379,47 @@ class PackingNet(nn.Module):
                 state[key] = grown
         return self._rebuilt(self.shape, config, state)
 
+    def widened(self, width: int) -> "PackingNet":
+        """This network with ``width`` planes a layer (a new module computing the same).
+
+        Growth with zero outgoing weights (after Net2Net, Chen et al. 2016): every layer
+        keeps its weights in its first planes; the new planes get a fresh network's
+        initial weights (from torch's global generator) for what they read, and every
+        old plane, head and value head that reads a new plane gets a zero weight for it.
+        Logits and values are unchanged until training moves them; the zero weights get
+        gradients at once (the new planes are active), so training grows them.
+
+        Args:
+            width: the new planes a layer, at least this network's.
+
+        Raises:
+            ValueError: ``width`` is narrower than this network.
+
+        Examples:
+            >>> net = PackingNet(EnvShape((4, 4, 4)), "tiny")
+            >>> wide = net.widened(2 * net.config.width)
+            >>> hm, buf = torch.zeros(1, 4, 4, dtype=torch.long), torch.tensor([[[2, 2, 2]]])
+            >>> bool(torch.allclose(wide.policy_logits(hm, buf), net.policy_logits(hm, buf), atol=1e-6))
+            True
+        """
+        old, width = self.config.width, int(width)
+        if width < old:
+            raise ValueError(f"widened: width {width} is narrower than this network's {old}")
+        config = dataclasses.replace(self.config, width=width)
+        state = self.state_dict()
+        fresh = PackingNet(self.shape, config).state_dict()
+        grown = {}
+        for key, src in state.items():
+            target = fresh[key]
+            if key == "value_head.weight":  # [1, planes * cells] (or [1, planes] pooled)
+                src, target = src.reshape(1, old, -1), target.reshape(1, width, -1)
+            new = target.clone()
+            if src.dim() > 1:  # old rows read nothing from the new planes
+                new[:src.shape[0], src.shape[1]:] = 0
+            new[tuple(slice(0, n) for n in src.shape)] = src
+            grown[key] = new.reshape(fresh[key].shape)
+        return self._rebuilt(self.shape, config, grown)
+
     # ------------------------------------------------------------- precision
     def set_precision(self, dtype: torch.dtype | None,
                       channels_last: bool | None = None) -> "PackingNet":
