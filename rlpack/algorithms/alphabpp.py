@@ -198,7 +198,9 @@ class AlphaBPPConfig(CommonConfig):
     net_score_planes: str = ""
     # ... added to the logits times this weight too (NetConfig.score_prior; 0: planes only)
     net_score_prior: float = 0.0
-    init_network: str = ""  # a network.pt whose weights start the run (an earlier run's; of any bin size)
+    # a network.pt whose weights start the run (an earlier run's; of any bin size; a narrower
+    # one widens to net_width)
+    init_network: str = ""
 
     def __post_init__(self) -> None:
         self.size_range = resolve_size_range(self.size_range, self.bin_size)
