@@ -317,8 +317,9 @@ def test_init_network_starts_from_a_saved_network(tmp_path):
     second = AlphaBPP(tiny(seed=2, init_network=str(tmp_path / "net.pt")))
     for a, b in zip(first.net.state_dict().values(), second.net.state_dict().values()):
         assert torch.equal(a, b)
-    with pytest.raises(ValueError, match="init_network"):
-        AlphaBPP(tiny(net_width=16, init_network=str(tmp_path / "net.pt")))
+    for other in ({"net_width": 4}, {"net_depth": 3}):  # a wider or deeper start is named
+        with pytest.raises(ValueError, match="init_network"):
+            AlphaBPP(tiny(**other, init_network=str(tmp_path / "net.pt")))
     for a in (first, second):
         a.close()
 
