@@ -246,6 +246,19 @@ def conv_trunk(in_channels: int, width: int, depth: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def _grown(src: Tensor, fresh: Tensor) -> Tensor:
+    """``src`` in the leading block of a larger tensor shaped like ``fresh``: the new rows
+    keep ``fresh``'s values, and the old rows read the new columns (dim 1) at zero weight,
+    so a layer grown so computes what it did on its old inputs and planes."""
+    if src.shape == fresh.shape:
+        return src
+    new = fresh.clone()
+    if src.dim() > 1:
+        new[:src.shape[0], src.shape[1]:] = 0
+    new[tuple(slice(0, n) for n in src.shape)] = src
+    return new
+
+
 class PackingNet(nn.Module):
     """Policy logits and state value for packing observations.
 
@@ -371,12 +384,8 @@ class PackingNet(nn.Module):
                              f"({self.config.score_planes!r})")
         config = dataclasses.replace(self.config, score_planes=name, score_rules=rules,
                                      score_prior=float(prior))
-        state = self.state_dict()
-        for key, target in PackingNet(self.shape, config).state_dict().items():
-            if key in state and state[key].shape != target.shape:  # a first conv's weight
-                grown = torch.zeros_like(target)
-                grown[:, :state[key].shape[1]] = state[key]
-                state[key] = grown
+        fresh = PackingNet(self.shape, config).state_dict()  # only the first convs grow
+        state = {key: _grown(src, fresh[key]) for key, src in self.state_dict().items()}
         return self._rebuilt(self.shape, config, state)
 
     def widened(self, width: int) -> "PackingNet":
@@ -410,14 +419,11 @@ class PackingNet(nn.Module):
         fresh = PackingNet(self.shape, config).state_dict()
         grown = {}
         for key, src in state.items():
-            target = fresh[key]
             if key == "value_head.weight":  # [1, planes * cells] (or [1, planes] pooled)
-                src, target = src.reshape(1, old, -1), target.reshape(1, width, -1)
-            new = target.clone()
-            if src.dim() > 1:  # old rows read nothing from the new planes
-                new[:src.shape[0], src.shape[1]:] = 0
-            new[tuple(slice(0, n) for n in src.shape)] = src
-            grown[key] = new.reshape(fresh[key].shape)
+                grown[key] = _grown(src.reshape(1, old, -1),
+                                    fresh[key].reshape(1, width, -1)).reshape(fresh[key].shape)
+            else:
+                grown[key] = _grown(src, fresh[key])
         return self._rebuilt(self.shape, config, grown)
 
     # ------------------------------------------------------------- precision
